@@ -1,0 +1,259 @@
+"""Code generation: sympy model → small numba kernels, cached on disk by the spec's kernel hash.
+
+For a :class:`SymbolicSystem` we generate f, ∂f/∂x, ∂f/∂θ, the directional derivatives of both
+along a vector v (the off-diagonal block of the exact block-triangular sensitivity Jacobian), h and
+∂h/∂x, ∂h/∂θ. Each kernel is a module-level ``@njit(signature, cache=True)`` function in a generated
+file under the kernel cache directory, so a new model variant compiles only these small kernels
+and a model seen before loads them from numba's cache.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import importlib.util
+import os
+import sys
+import threading
+from dataclasses import dataclass
+from pathlib import Path
+from types import ModuleType
+from typing import Any
+
+import sympy as sp
+from sympy.printing.pycode import PythonCodePrinter
+
+from .symbolic import SymbolicSystem
+
+__all__ = ["CompiledModel", "compile_system", "generate_source", "kernel_cache_dir"]
+
+_CODEGEN_VERSION = "3"
+_LOCK = threading.Lock()
+_LOADED: dict[str, CompiledModel] = {}
+
+
+def kernel_cache_dir() -> Path:
+    """Where generated kernel sources live (``IGBT_CACHE_DIR`` or ``~/.cache/igbt``)."""
+    root = Path(os.environ.get("IGBT_CACHE_DIR", Path.home() / ".cache" / "igbt"))
+    path = root / "kernels"
+    path.mkdir(parents=True, exist_ok=True)
+    return path
+
+
+@dataclass(frozen=True)
+class CompiledModel:
+    """Compiled kernels of one model plus the dimensions the integrator needs."""
+
+    system: SymbolicSystem
+    key: str
+    rhs: Any
+    jac: Any
+    jacp: Any
+    djac: Any
+    out: Any
+    dout: Any
+    nonnegative: tuple[bool, ...]
+
+    @property
+    def nx(self) -> int:
+        return len(self.system.states)
+
+    @property
+    def np(self) -> int:
+        return len(self.system.parameters)
+
+    @property
+    def nw(self) -> int:
+        return len(self.system.exogenous)
+
+    @property
+    def ny(self) -> int:
+        return len(self.system.outputs)
+
+
+class _Printer(PythonCodePrinter):
+    """Python printer emitting numba-friendly code (math.*, ternaries, builtins min/max)."""
+
+    def _print_Min(self, expr: sp.Min) -> str:
+        return "min(" + ", ".join(self._print(a) for a in expr.args) + ")"
+
+    def _print_Max(self, expr: sp.Max) -> str:
+        return "max(" + ", ".join(self._print(a) for a in expr.args) + ")"
+
+    def _print_Abs(self, expr: sp.Abs) -> str:
+        return f"abs({self._print(expr.args[0])})"
+
+    def _print_Heaviside(self, expr: sp.Heaviside) -> str:
+        return f"(1.0 if ({self._print(expr.args[0])}) > 0 else 0.0)"
+
+    def _print_sign(self, expr: sp.sign) -> str:
+        a = self._print(expr.args[0])
+        return f"(1.0 if ({a}) > 0 else (-1.0 if ({a}) < 0 else 0.0))"
+
+    def _print_Rational(self, expr: sp.Rational) -> str:
+        if expr.q == 1:
+            return f"{float(expr.p)!r}"
+        return f"({float(expr.p)!r}/{float(expr.q)!r})"
+
+    def _print_Integer(self, expr: sp.Integer) -> str:
+        return f"{float(expr)!r}"
+
+    def _print_Pow(self, expr: sp.Pow, rational: bool = False) -> str:
+        base, exp = expr.args
+        if exp.is_Integer and 1 <= abs(int(exp)) <= 4:
+            b = self.parenthesize(base, 100)  # always parenthesise the base
+            prod = "*".join([f"({b})"] * abs(int(exp)))
+            return f"({prod})" if int(exp) > 0 else f"(1.0/({prod}))"
+        if exp == sp.Rational(1, 2):
+            return f"math.sqrt({self._print(base)})"
+        return super()._print_Pow(expr, rational=rational)
+
+
+def _assignments(exprs: list[tuple[str, sp.Expr]], printer: _Printer, indent: str) -> list[str]:
+    """CSE the expressions and print ``target = value`` lines."""
+    if not exprs:
+        return [indent + "pass"]
+    targets = [t for t, _ in exprs]
+    values = [e for _, e in exprs]
+    repl, reduced = sp.cse(values, symbols=sp.numbered_symbols("_t"), optimizations="basic")
+    lines = []
+    for sym, val in repl:
+        lines.append(f"{indent}{sym} = {printer.doprint(val)}")
+    for target, val in zip(targets, reduced, strict=True):
+        lines.append(f"{indent}{target} = {printer.doprint(val)}")
+    return lines
+
+
+def generate_source(system: SymbolicSystem, key: str) -> str:
+    """The Python source of the kernel module for ``system``."""
+    printer = _Printer({"fully_qualified_modules": True, "standard": "python3"})
+    xs, ps, ws = system.states, system.parameters, system.exogenous
+    nx, n_p, ny = len(xs), len(ps), len(system.outputs)
+    v = sp.symbols(f"_v0:{nx}", real=True) if nx else ()
+    f = [sp.expand_power_base(e, force=False) for e in system.rhs]
+    h = list(system.outputs)
+    jac = [[sp.diff(f[i], xs[j]) for j in range(nx)] for i in range(nx)]
+    jacp = [[sp.diff(f[i], ps[j]) for j in range(n_p)] for i in range(nx)]
+    # directional derivatives along v: (DJ[v])_il = Σ_k ∂J_il/∂x_k v_k, same for Jp
+    dj = [[sum((sp.diff(jac[i][l], xs[k]) * v[k] for k in range(nx)), sp.Integer(0)) for l in range(nx)] for i in range(nx)]
+    djp = [[sum((sp.diff(jacp[i][j], xs[k]) * v[k] for k in range(nx)), sp.Integer(0)) for j in range(n_p)] for i in range(nx)]
+    hx = [[sp.diff(h[i], xs[j]) for j in range(nx)] for i in range(ny)]
+    hp = [[sp.diff(h[i], ps[j]) for j in range(n_p)] for i in range(ny)]
+
+    def unpack(with_v: bool = False) -> list[str]:
+        lines = [f"    {s.name} = x[{i}]" for i, s in enumerate(xs)]
+        lines += [f"    {s.name} = p[{i}]" for i, s in enumerate(ps)]
+        lines += [f"    {s.name} = w[{i}]" for i, s in enumerate(ws)]
+        if with_v:
+            lines += [f"    {s.name} = v[{i}]" for i, s in enumerate(v)]
+        return lines
+
+    def dense(name: str, rows: list[list[sp.Expr]]) -> list[tuple[str, sp.Expr]]:
+        return [(f"{name}[{i}, {j}]", e) for i, row in enumerate(rows) for j, e in enumerate(row) if e != 0]
+
+    def zero(name: str, rows: int, cols: int) -> list[str]:
+        if rows == 0 or cols == 0:
+            return []
+        return [f"    for _i in range({rows}):", f"        for _j in range({cols}):", f"            {name}[_i, _j] = 0.0"]
+
+    ind = "    "
+    src = [
+        f"# generated by igbt_core.models.codegen v{_CODEGEN_VERSION} for model {system.name!r} ({key}); do not edit",
+        "import math",
+        "from numba import njit",
+        "from igbt_core.simulate._signatures import SIG_RHS, SIG_JAC, SIG_JACP, SIG_DJAC, SIG_OUT, SIG_DOUT",
+        "",
+        "",
+        "@njit(SIG_RHS, cache=True, nogil=True)",
+        "def rhs(x, p, w, dx):",
+        *unpack(),
+        *_assignments([(f"dx[{i}]", e) for i, e in enumerate(f)], printer, ind),
+        "",
+        "",
+        "@njit(SIG_JAC, cache=True, nogil=True)",
+        "def jac(x, p, w, J):",
+        *unpack(),
+        *zero("J", nx, nx),
+        *_assignments(dense("J", jac), printer, ind),
+        "",
+        "",
+        "@njit(SIG_JACP, cache=True, nogil=True)",
+        "def jacp(x, p, w, Jp):",
+        *unpack(),
+        *zero("Jp", nx, n_p),
+        *_assignments(dense("Jp", jacp), printer, ind),
+        "",
+        "",
+        "@njit(SIG_DJAC, cache=True, nogil=True)",
+        "def djac(x, p, w, v, DJ, DJp):",
+        *unpack(with_v=True),
+        *zero("DJ", nx, nx),
+        *zero("DJp", nx, n_p),
+        *_assignments(dense("DJ", dj) + dense("DJp", djp), printer, ind),
+        "",
+        "",
+        "@njit(SIG_OUT, cache=True, nogil=True)",
+        "def out(x, p, w, y):",
+        *unpack(),
+        *_assignments([(f"y[{i}]", e) for i, e in enumerate(h)], printer, ind),
+        "",
+        "",
+        "@njit(SIG_DOUT, cache=True, nogil=True)",
+        "def dout(x, p, w, Hx, Hp):",
+        *unpack(),
+        *zero("Hx", ny, nx),
+        *zero("Hp", ny, n_p),
+        *_assignments(dense("Hx", hx) + dense("Hp", hp), printer, ind),
+        "",
+    ]
+    return "\n".join(src)
+
+
+def _system_key(system: SymbolicSystem) -> str:
+    parts = [
+        _CODEGEN_VERSION,
+        repr([s.name for s in system.states]),
+        repr([s.name for s in system.parameters]),
+        repr([s.name for s in system.exogenous]),
+        repr([sp.srepr(e) for e in system.rhs]),
+        repr([sp.srepr(e) for e in system.outputs]),
+    ]
+    return hashlib.sha256("|".join(parts).encode()).hexdigest()[:20]
+
+
+def _load_module(path: Path, name: str) -> ModuleType:
+    spec = importlib.util.spec_from_file_location(name, path)
+    if spec is None or spec.loader is None:  # pragma: no cover - path is ours
+        raise ImportError(f"cannot load generated kernels from {path}")
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[name] = module
+    spec.loader.exec_module(module)
+    return module
+
+
+def compile_system(system: SymbolicSystem) -> CompiledModel:
+    """Generate (or reuse) and compile the kernels of ``system``; cached in memory and on disk."""
+    key = _system_key(system)
+    with _LOCK:
+        cached = _LOADED.get(key)
+        if cached is not None:
+            return cached
+        path = kernel_cache_dir() / f"igbt_kernels_{key}.py"
+        if not path.exists():
+            source = generate_source(system, key)
+            tmp = path.with_suffix(f".{os.getpid()}.tmp")
+            tmp.write_text(source)
+            os.replace(tmp, path)  # atomic: concurrent processes never see a partial file
+        module = _load_module(path, f"igbt_kernels_{key}")
+        model = CompiledModel(
+            system=system,
+            key=key,
+            rhs=module.rhs,
+            jac=module.jac,
+            jacp=module.jacp,
+            djac=module.djac,
+            out=module.out,
+            dout=module.dout,
+            nonnegative=system.nonnegative,
+        )
+        _LOADED[key] = model
+        return model

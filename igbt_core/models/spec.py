@@ -1,0 +1,371 @@
+"""``ModelSpec``: a model as data (JSON-serialisable), validated and parsed safely.
+
+A spec names states, inputs, constants, parameters (unit, prior bounds, log10 scale), named
+intermediate rates, state derivatives and outputs as expression strings. ``to_symbolic()`` turns it
+into a :class:`~igbt_core.models.symbolic.SymbolicSystem` with the rates substituted.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import re
+from collections.abc import Mapping
+from dataclasses import dataclass, field, replace
+from functools import cached_property
+from typing import Any
+
+import sympy as sp
+
+from .expr import ExpressionError, parse_expression
+from .symbolic import SymbolicSystem
+
+__all__ = ["ModelSpec", "Parameter", "State", "SpecError", "SPEC_LIMITS"]
+
+SPEC_LIMITS = {"max_states": 30, "max_parameters": 60, "max_rates": 60, "max_inputs": 10, "max_json_bytes": 200_000}
+_NAME = re.compile(r"^[A-Za-z][A-Za-z0-9_]{0,39}$")
+_RESERVED = {"t", "exp", "log", "sqrt", "tanh", "abs", "min", "max", "pi", "E", "I", "S", "N", "O", "Q"}
+
+
+class SpecError(ValueError):
+    """A model spec is invalid; ``field`` is the dotted path to the fault (e.g. ``rates.r_X``)."""
+
+    def __init__(self, message: str, *, field: str, token: str = "") -> None:
+        self.field = field
+        self.token = token
+        super().__init__(f"{field}: {message}")
+
+
+@dataclass(frozen=True)
+class Parameter:
+    """An estimated parameter with prior bounds (linear units); sampled/optimised in log10."""
+
+    name: str
+    lower: float
+    upper: float
+    unit: str = ""
+    scale: str = "log10"
+    nominal: float | None = None  # a neutral or reference value, e.g. an effect switched off
+    description: str = ""
+
+
+@dataclass(frozen=True)
+class State:
+    name: str
+    unit: str = ""
+    nonnegative: bool = True
+    description: str = ""
+
+
+@dataclass(frozen=True)
+class ModelSpec:
+    """A model: ``x' = f(x, θ, u, c)``, ``y = h(x, θ, u, c)`` with named intermediate rates.
+
+    ``derivatives`` maps each state to its right-hand side; ``rates`` are evaluated in order and
+    may use earlier rates; ``outputs`` map output names to expressions. All expressions are strings
+    parsed by :func:`~igbt_core.models.expr.parse_expression` (never eval).
+    """
+
+    name: str
+    states: tuple[State, ...]
+    parameters: tuple[Parameter, ...]
+    derivatives: Mapping[str, str]
+    outputs: Mapping[str, str]
+    inputs: tuple[str, ...] = ()
+    constants: Mapping[str, float] = field(default_factory=dict)  # name -> default value
+    rates: Mapping[str, str] = field(default_factory=dict)
+    description: str = ""
+    effects: tuple[str, ...] = ()  # provenance: effects applied to the base model
+
+    def __post_init__(self) -> None:
+        self._validate_names()
+
+    # ------------------------------------------------------------------ validation
+    def _validate_names(self) -> None:
+        if not isinstance(self.name, str) or not self.name:
+            raise SpecError("must be a non-empty string", field="name")
+        groups: list[tuple[str, list[str]]] = [
+            ("states", [s.name for s in self.states]),
+            ("parameters", [p.name for p in self.parameters]),
+            ("inputs", list(self.inputs)),
+            ("constants", list(self.constants)),
+            ("rates", list(self.rates)),
+            ("outputs", list(self.outputs)),
+        ]
+        limits = {
+            "states": SPEC_LIMITS["max_states"],
+            "parameters": SPEC_LIMITS["max_parameters"],
+            "rates": SPEC_LIMITS["max_rates"],
+            "inputs": SPEC_LIMITS["max_inputs"],
+        }
+        seen: dict[str, str] = {}
+        for group, names in groups:
+            if group in limits and len(names) > limits[group]:
+                raise SpecError(f"more than {limits[group]} entries", field=group)
+            for name in names:
+                if not isinstance(name, str) or not _NAME.match(name) or name in _RESERVED:
+                    raise SpecError("invalid or reserved name", field=f"{group}.{name}", token=str(name))
+                # outputs may share a name with nothing else; rates/params/states must be unique
+                if name in seen and not (group == "outputs" and seen[name] == "rates"):
+                    raise SpecError(f"name already used in {seen[name]}", field=f"{group}.{name}", token=name)
+                seen.setdefault(name, group)
+        if not self.states:
+            raise SpecError("a model needs at least one state", field="states")
+        if not self.outputs:
+            raise SpecError("a model needs at least one output", field="outputs")
+        state_names = {s.name for s in self.states}
+        missing = state_names - set(self.derivatives)
+        extra = set(self.derivatives) - state_names
+        if missing:
+            raise SpecError("no derivative given", field=f"derivatives.{sorted(missing)[0]}")
+        if extra:
+            raise SpecError("not a state", field=f"derivatives.{sorted(extra)[0]}", token=sorted(extra)[0])
+        for p in self.parameters:
+            where = f"parameters.{p.name}"
+            for attr in ("lower", "upper"):
+                v = getattr(p, attr)
+                if not isinstance(v, int | float) or isinstance(v, bool) or not math.isfinite(v) or v <= 0:
+                    raise SpecError(f"{attr} must be a finite positive number", field=f"{where}.{attr}")
+            if p.upper <= p.lower:
+                raise SpecError("upper must exceed lower", field=f"{where}.upper")
+            if p.scale != "log10":
+                raise SpecError("only scale 'log10' is supported", field=f"{where}.scale", token=p.scale)
+            if p.nominal is not None and not (p.lower <= p.nominal <= p.upper):
+                raise SpecError("nominal must lie within the bounds", field=f"{where}.nominal")
+        for c, v in self.constants.items():
+            if not isinstance(v, int | float) or isinstance(v, bool) or not math.isfinite(v):
+                raise SpecError("must be a finite number", field=f"constants.{c}")
+
+    # ------------------------------------------------------------------ parsing
+    @cached_property
+    def _parsed(self) -> tuple[dict[str, sp.Expr], dict[str, sp.Expr], dict[str, sp.Expr]]:
+        base: dict[str, sp.Expr] = {}
+        for name in (
+            [s.name for s in self.states]
+            + [p.name for p in self.parameters]
+            + list(self.inputs)
+            + list(self.constants)
+        ):
+            base[name] = sp.Symbol(name, real=True)
+        scope: dict[str, sp.Expr] = dict(base)
+        rates: dict[str, sp.Expr] = {}
+        for rname, text in self.rates.items():
+            expr = self._parse(text, scope, f"rates.{rname}")
+            rates[rname] = expr
+            scope[rname] = expr
+        derivs = {s: self._parse(self.derivatives[s], scope, f"derivatives.{s}") for s in self.derivatives}
+        outs = {o: self._parse(text, scope, f"outputs.{o}") for o, text in self.outputs.items()}
+        return rates, derivs, outs
+
+    @staticmethod
+    def _parse(text: str, scope: Mapping[str, sp.Expr], where: str) -> sp.Expr:
+        try:
+            expr = parse_expression(text, scope, field=where)  # type: ignore[arg-type]
+        except ExpressionError as exc:
+            raise SpecError(str(exc).split(": ", 1)[-1], field=where, token=exc.token) from None
+        if expr.has(sp.zoo, sp.nan, sp.oo, -sp.oo):
+            raise SpecError("expression is undefined (division by zero?)", field=where)
+        if sp.count_ops(expr) > 5000:
+            raise SpecError("expression too large after substituting rates", field=where)
+        return expr
+
+    def validate(self) -> ModelSpec:
+        """Parse every expression; raise :class:`SpecError` naming the first fault."""
+        _ = self._parsed
+        return self
+
+    def to_symbolic(self) -> SymbolicSystem:
+        rates, derivs, outs = self._parsed
+        sym = {s.name: sp.Symbol(s.name, real=True) for s in self.states}
+        return SymbolicSystem(
+            name=self.name,
+            states=tuple(sym[s.name] for s in self.states),
+            parameters=tuple(sp.Symbol(p.name, real=True) for p in self.parameters),
+            inputs=tuple(sp.Symbol(u, real=True) for u in self.inputs),
+            constants=tuple(sp.Symbol(c, real=True) for c in self.constants),
+            rhs=tuple(derivs[s.name] for s in self.states),
+            output_names=tuple(self.outputs),
+            outputs=tuple(outs[o] for o in self.outputs),
+            nonnegative=tuple(s.nonnegative for s in self.states),
+        )
+
+    def rate_expressions(self) -> dict[str, sp.Expr]:
+        """The intermediate rates with earlier rates substituted (for effects and diagnostics)."""
+        return dict(self._parsed[0])
+
+    # ------------------------------------------------------------------ accessors
+    @property
+    def state_names(self) -> tuple[str, ...]:
+        return tuple(s.name for s in self.states)
+
+    @property
+    def parameter_names(self) -> tuple[str, ...]:
+        return tuple(p.name for p in self.parameters)
+
+    @property
+    def output_names(self) -> tuple[str, ...]:
+        return tuple(self.outputs)
+
+    @property
+    def lower_bounds(self) -> tuple[float, ...]:
+        return tuple(float(p.lower) for p in self.parameters)
+
+    @property
+    def upper_bounds(self) -> tuple[float, ...]:
+        return tuple(float(p.upper) for p in self.parameters)
+
+    def with_bounds(self, bounds: Mapping[str, tuple[float, float]]) -> ModelSpec:
+        """A copy with some parameters' prior bounds replaced."""
+        unknown = set(bounds) - set(self.parameter_names)
+        if unknown:
+            name = sorted(unknown)[0]
+            raise SpecError("not a parameter", field=f"bounds.{name}", token=name)
+        params = tuple(
+            replace(p, lower=float(bounds[p.name][0]), upper=float(bounds[p.name][1]))
+            if p.name in bounds
+            else p
+            for p in self.parameters
+        )
+        return replace(self, parameters=params)
+
+    # ------------------------------------------------------------------ serialisation
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "name": self.name,
+            "description": self.description,
+            "states": [
+                {"name": s.name, "unit": s.unit, "nonnegative": s.nonnegative, "description": s.description}
+                for s in self.states
+            ],
+            "inputs": list(self.inputs),
+            "constants": dict(self.constants),
+            "parameters": [
+                {
+                    "name": p.name,
+                    "lower": p.lower,
+                    "upper": p.upper,
+                    "unit": p.unit,
+                    "scale": p.scale,
+                    "nominal": p.nominal,
+                    "description": p.description,
+                }
+                for p in self.parameters
+            ],
+            "rates": dict(self.rates),
+            "derivatives": dict(self.derivatives),
+            "outputs": dict(self.outputs),
+            "effects": list(self.effects),
+        }
+
+    @classmethod
+    def from_json(cls, data: Mapping[str, Any] | str) -> ModelSpec:
+        """Build and validate a spec from a JSON object (or string); errors name the field."""
+        if isinstance(data, str):
+            if len(data.encode()) > SPEC_LIMITS["max_json_bytes"]:
+                raise SpecError(f"spec larger than {SPEC_LIMITS['max_json_bytes']} bytes", field="spec")
+            try:
+                data = json.loads(data)
+            except json.JSONDecodeError as exc:
+                raise SpecError(f"invalid JSON: {exc.msg}", field="spec") from None
+        if not isinstance(data, Mapping):
+            raise SpecError("must be a JSON object", field="spec")
+        allowed = {
+            "name", "description", "states", "inputs", "constants", "parameters",
+            "rates", "derivatives", "outputs", "effects",
+        }
+        extra = set(data) - allowed
+        if extra:
+            raise SpecError("unknown field", field=sorted(extra)[0])
+        for req in ("name", "states", "parameters", "derivatives", "outputs"):
+            if req not in data:
+                raise SpecError("required", field=req)
+
+        def _list(key: str) -> list[Any]:
+            v = data.get(key, [])
+            if not isinstance(v, list):
+                raise SpecError("must be a list", field=key)
+            return v
+
+        def _map(key: str) -> Mapping[str, Any]:
+            v = data.get(key, {})
+            if not isinstance(v, Mapping):
+                raise SpecError("must be an object", field=key)
+            for k, val in v.items():
+                if key in ("rates", "derivatives", "outputs") and not isinstance(val, str):
+                    raise SpecError("must be an expression string", field=f"{key}.{k}")
+            return v
+
+        states = []
+        for i, s in enumerate(_list("states")):
+            if isinstance(s, str):
+                s = {"name": s}
+            if not isinstance(s, Mapping) or "name" not in s:
+                raise SpecError("must be a name or an object with 'name'", field=f"states[{i}]")
+            states.append(
+                State(
+                    name=s["name"],
+                    unit=str(s.get("unit", "")),
+                    nonnegative=bool(s.get("nonnegative", True)),
+                    description=str(s.get("description", "")),
+                )
+            )
+        params = []
+        for i, p in enumerate(_list("parameters")):
+            if not isinstance(p, Mapping) or "name" not in p:
+                raise SpecError("must be an object with 'name'", field=f"parameters[{i}]")
+            for req in ("lower", "upper"):
+                if req not in p:
+                    raise SpecError("required", field=f"parameters.{p['name']}.{req}")
+            params.append(
+                Parameter(
+                    name=p["name"],
+                    lower=p["lower"],
+                    upper=p["upper"],
+                    unit=str(p.get("unit", "")),
+                    scale=p.get("scale", "log10"),
+                    nominal=p.get("nominal"),
+                    description=str(p.get("description", "")),
+                )
+            )
+        inputs = _list("inputs")
+        spec = cls(
+            name=data["name"],
+            description=str(data.get("description", "")),
+            states=tuple(states),
+            parameters=tuple(params),
+            inputs=tuple(inputs),
+            constants=dict(_map("constants")),
+            rates=dict(_map("rates")),
+            derivatives=dict(_map("derivatives")),
+            outputs=dict(_map("outputs")),
+            effects=tuple(_list("effects")),
+        )
+        return spec.validate()
+
+    def content_hash(self) -> str:
+        """A stable hash of everything that affects the numerics (not names of docs/units)."""
+        payload = self.to_json()
+        payload.pop("description", None)
+        for s in payload["states"]:
+            s.pop("description", None)
+        for p in payload["parameters"]:
+            p.pop("description", None)
+        # key order is meaningful (output and rate order), so do not sort keys
+        text = json.dumps(payload, separators=(",", ":"))
+        return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+    def kernel_hash(self) -> str:
+        """Hash of what the compiled kernels depend on (equations and symbol order, not bounds)."""
+        payload = {
+            "states": [s.name for s in self.states],
+            "nonneg": [s.nonnegative for s in self.states],
+            "parameters": [p.name for p in self.parameters],
+            "inputs": list(self.inputs),
+            "constants": list(self.constants),
+            "rates": dict(self.rates),
+            "derivatives": dict(self.derivatives),
+            "outputs": dict(self.outputs),
+        }
+        text = json.dumps(payload, separators=(",", ":"))
+        return hashlib.sha256(text.encode()).hexdigest()[:16]
