@@ -32,12 +32,15 @@ class SimOptions:
     max_steps: int = 20_000
     neg_tol: float = 1e-6  # absolute tolerance below zero for non-negative states
     sens_error_control: bool = True  # include sensitivities in the step-size control
+    fixed_step: float = 0.0  # > 0: constant steps, no error control (convergence-order tests only)
 
     def __post_init__(self) -> None:
         for name in ("rtol", "atol", "neg_tol"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise ValueError(f"{name} must be a positive finite number")
+        if not (math.isfinite(self.fixed_step) and self.fixed_step >= 0):
+            raise ValueError("fixed_step must be ≥ 0")
         if self.max_steps < 1:
             raise ValueError("max_steps must be ≥ 1")
 
@@ -206,6 +209,7 @@ def simulate(
             compiled.rhs, compiled.jac, compiled.jacp, compiled.djac, compiled.out, compiled.dout,
             P_run, X0, seg_t, nseg, seg_w, t_out, nout,
             opts.rtol, opts.atol, opts.max_steps, neg_tol, nonneg, sensitivities, opts.sens_error_control,
+            opts.fixed_step,
             Y, X, dY, status, steps,
         )
     status[bad_theta] = 3

@@ -144,7 +144,7 @@ def _record(out, dout, p, w, x, S, with_sens, yv, Hx, Hp, yrow, xrow, dyrow):  #
 def _integrate_one(  # type: ignore[no-untyped-def]
     rhs, jac, jacp, djac, out, dout,
     p, x0, seg_t, nseg, seg_w, t_out, nout,
-    rtol, atol, max_steps, neg_tol, nonneg, with_sens, sens_err,
+    rtol, atol, max_steps, neg_tol, nonneg, with_sens, sens_err, h_fixed,
     yout, xout, dyout,
 ):
     """Integrate one (sample, experiment) task. Returns (status, accepted steps, rejected steps)."""
@@ -217,6 +217,8 @@ def _integrate_one(  # type: ignore[no-untyped-def]
             else:
                 h = 0.01 * d0 / d1
             h = min(h, 0.1 * (t_seg_end - t))
+        if h_fixed > 0.0:
+            h = h_fixed
         h = min(h, t_seg_end - t)
         last_nonfinite = False
         reject_streak = 0
@@ -377,6 +379,8 @@ def _integrate_one(  # type: ignore[no-untyped-def]
                 continue
             last_nonfinite = False
             fac_new = 0.9 * max(err, 1e-10) ** (-0.25)
+            if h_fixed > 0.0:
+                err = 0.0  # fixed-step mode (order tests): accept every step
             if err <= 1.0:
                 # accepted
                 accepted += 1
@@ -394,6 +398,8 @@ def _integrate_one(  # type: ignore[no-untyped-def]
                 h_new = h_try * min(fmax, max(0.2, fac_new))
                 # after a shortened step keep the longer proposal
                 h = max(h_new, h) if hit else h_new
+                if h_fixed > 0.0:
+                    h = h_fixed
                 reject_streak = 0
                 while jout < nout and t_out[jout] <= t + 1e-12 * max(1.0, abs(t)):
                     _record(out, dout, p, w, x, S, with_sens, yv, Hx, Hp, yout[jout], xout[jout], dyout[jout])
@@ -425,6 +431,7 @@ _SIG_BATCH = types.void(
     types.boolean[::1],  # nonneg (nx,)
     types.boolean,  # with_sens
     types.boolean,  # sens_err
+    types.float64,  # h_fixed (> 0: fixed steps, for order tests)
     types.float64[:, :, :, ::1],  # Y (n, ne, maxout, ny)
     types.float64[:, :, :, ::1],  # X (n, ne, maxout, nx)
     types.float64[:, :, :, :, ::1],  # dY (n, ne, maxout, ny, np) or (1,1,1,1,1)
@@ -437,7 +444,7 @@ _SIG_BATCH = types.void(
 def integrate_batch(  # type: ignore[no-untyped-def]
     rhs, jac, jacp, djac, out, dout,
     P, X0, seg_t, nseg, seg_w, t_out, nout,
-    rtol, atol, max_steps, neg_tol, nonneg, with_sens, sens_err,
+    rtol, atol, max_steps, neg_tol, nonneg, with_sens, sens_err, h_fixed,
     Y, X, dY, status, steps,
 ):
     """Integrate every (sample, experiment) pair, in parallel over tasks; fills the outputs."""
@@ -450,7 +457,7 @@ def integrate_batch(  # type: ignore[no-untyped-def]
         st, acc, rej = _integrate_one(
             rhs, jac, jacp, djac, out, dout,
             P[i], X0[e], seg_t[e], nseg[e], seg_w[e], t_out[e], nout[e],
-            rtol, atol, max_steps, neg_tol, nonneg, with_sens, sens_err,
+            rtol, atol, max_steps, neg_tol, nonneg, with_sens, sens_err, h_fixed,
             Y[i, e], X[i, e], dy,
         )
         status[i, e] = st

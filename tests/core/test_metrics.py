@@ -1,0 +1,151 @@
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from igbt_core.metrics import (
+    mean_relative_error,
+    median_iqr,
+    nrmse,
+    nrmse_table,
+    nrmse_total,
+    objective_gap,
+    relative_parameter_error,
+    success_fraction,
+)
+
+# ----------------------------------------------------------------- NRMSE (eqs 23-24)
+
+
+def test_nrmse_hand_computed() -> None:
+    y_meas = [1.0, 2.0, 3.0]  # mean 2 -> ||y - mean|| = sqrt(2)
+    y_model = [1.0, 2.0, 4.0]  # ||model - meas|| = 1
+    assert nrmse(y_model, y_meas) == pytest.approx(1.0 / math.sqrt(2.0))
+    assert nrmse(y_meas, y_meas) == 0.0
+    # predicting the mean gives exactly 1
+    assert nrmse([2.0, 2.0, 2.0], y_meas) == pytest.approx(1.0)
+
+
+def test_nrmse_drops_missing_measurements() -> None:
+    y_meas = [1.0, np.nan, 2.0, 3.0, np.nan]
+    y_model = [1.0, 100.0, 2.0, 4.0, np.nan]
+    assert nrmse(y_model, y_meas) == pytest.approx(1.0 / math.sqrt(2.0))
+
+
+def test_nrmse_nonfinite_model_at_measured_point() -> None:
+    assert math.isnan(nrmse([1.0, np.nan, 3.0], [1.0, 2.0, 3.0]))
+    assert nrmse([1.0, np.inf, 3.0], [1.0, 2.0, 3.0]) == math.inf
+
+
+def test_nrmse_undefined_is_nan() -> None:
+    assert math.isnan(nrmse([1.0, 2.0], [5.0, 5.0]))  # constant measurements
+    assert math.isnan(nrmse([1.0, 2.0], [5.0, np.nan]))  # a single measured point
+    assert math.isnan(nrmse([], []))
+
+
+def test_nrmse_validation() -> None:
+    with pytest.raises(ValueError, match="same shape"):
+        nrmse([1.0, 2.0], [1.0, 2.0, 3.0])
+    with pytest.raises(ValueError, match="inf"):
+        nrmse([1.0, 2.0], [1.0, np.inf])
+
+
+def test_nrmse_table_and_total() -> None:
+    meas = {
+        "AV1": {"c_S": [1.0, 2.0, 3.0], "c_X": [0.0, 2.0]},
+        "CV": {"c_S": [1.0, 2.0, 3.0]},
+    }
+    pred = {
+        "AV1": {"c_S": [1.0, 2.0, 4.0], "c_X": [1.0, 2.0], "V": [1.0, 1.0]},
+        "CV": {"c_S": [2.0, 2.0, 2.0]},
+    }
+    table = nrmse_table(pred, meas)
+    assert list(table) == ["AV1", "CV"]
+    assert list(table["AV1"]) == ["c_S", "c_X"]  # V is not measured -> ignored
+    assert table["AV1"]["c_S"] == pytest.approx(1 / math.sqrt(2))
+    assert table["AV1"]["c_X"] == pytest.approx(1 / math.sqrt(2))  # |1| / ||[-1, 1]||
+    assert table["CV"]["c_S"] == pytest.approx(1.0)
+    assert nrmse_total(table) == pytest.approx(2 / math.sqrt(2) + 1.0)
+    assert nrmse_total(table, ["CV"]) == pytest.approx(1.0)
+    assert nrmse_total(table, experiments=("AV1",)) == pytest.approx(math.sqrt(2))
+    with pytest.raises(KeyError, match="AV2"):
+        nrmse_total(table, ["AV2"])
+
+
+def test_nrmse_table_missing_prediction_and_nan_policy() -> None:
+    meas = {"AV1": {"c_S": [1.0, 2.0], "c_P": [0.0, 0.0]}}
+    with pytest.raises(KeyError, match="c_P"):
+        nrmse_table({"AV1": {"c_S": [1.0, 2.0]}}, meas)
+    with pytest.raises(KeyError, match="experiment 'AV1'"):
+        nrmse_table({}, meas)
+    table = nrmse_table({"AV1": {"c_S": [1.0, 2.0], "c_P": [0.0, 0.0]}}, meas)
+    assert math.isnan(table["AV1"]["c_P"])
+    assert math.isnan(nrmse_total(table))
+    assert nrmse_total(table, omit_nan=True) == 0.0
+
+
+def test_nrmse_table_error_names_experiment_and_output() -> None:
+    with pytest.raises(ValueError, match="'AV2'.*'c_X'"):
+        nrmse_table({"AV2": {"c_X": [1.0]}}, {"AV2": {"c_X": [np.inf]}})
+
+
+# ----------------------------------------------------------------- parameter error (25-26)
+
+
+def test_relative_parameter_error_hand_computed() -> None:
+    eps = relative_parameter_error([1.1, 0.5, 3.0], [1.0, 1.0, 2.0])
+    np.testing.assert_allclose(eps, [0.1, 0.5, 0.5])
+    assert mean_relative_error([1.1, 0.5, 3.0], [1.0, 1.0, 2.0]) == pytest.approx(1.1 / 3)
+    assert mean_relative_error([1.1, 0.5, 3.0], [1.0, 1.0, 2.0], subset=[0, 2]) == pytest.approx(0.3)
+
+
+def test_parameter_error_validation() -> None:
+    with pytest.raises(ValueError, match="same shape"):
+        relative_parameter_error([1.0, 2.0], [1.0])
+    with pytest.raises(ValueError, match="non-zero"):
+        relative_parameter_error([1.0], [0.0])
+    with pytest.raises(ValueError, match="empty"):
+        mean_relative_error([1.0], [1.0], subset=[])
+    with pytest.raises(ValueError, match="out of range"):
+        mean_relative_error([1.0], [1.0], subset=[1])
+    with pytest.raises(ValueError, match="duplicate"):
+        mean_relative_error([1.0, 2.0], [1.0, 1.0], subset=[0, 0])
+    with pytest.raises(TypeError, match="int"):
+        mean_relative_error([1.0, 2.0], [1.0, 1.0], subset=[0.0])  # type: ignore[list-item]
+
+
+# ----------------------------------------------------------------- run summaries
+
+
+def test_median_iqr_hand_computed() -> None:
+    # numpy linear percentiles of 1..5: q25 = 2, q50 = 3, q75 = 4
+    assert median_iqr([5.0, 1.0, 3.0, 2.0, 4.0]) == (3.0, 2.0)
+    # 1..4: q25 = 1.75, q50 = 2.5, q75 = 3.25
+    assert median_iqr([1, 2, 3, 4]) == (2.5, 1.5)
+    assert median_iqr([7.0]) == (7.0, 0.0)
+    med, iqr = median_iqr([1.0, np.nan])
+    assert math.isnan(med) and math.isnan(iqr)
+    assert median_iqr([1.0, np.nan, 3.0], omit_nan=True) == (2.0, 1.0)
+    with pytest.raises(ValueError, match="at least one"):
+        median_iqr([])
+
+
+def test_objective_gap_and_success_fraction() -> None:
+    phi = [10.0, 10.05, 10.2, 9.9, np.nan, np.inf]
+    np.testing.assert_allclose(objective_gap(phi, 10.0), [0.0, 0.005, 0.02, -0.01, np.nan, np.inf])
+    np.testing.assert_allclose(objective_gap(phi[:4], 10.0, relative=False), [0.0, 0.05, 0.2, -0.1])
+    # within 1%: 10.0, 10.05, 9.9 -> 3 of 6 (NaN/inf are failures in the denominator)
+    assert success_fraction(phi, 10.0, rtol=0.01) == pytest.approx(0.5)
+    assert success_fraction(phi, 10.0, rtol=0.0) == pytest.approx(2 / 6)
+    assert success_fraction(phi, 10.0, rtol=0.0, atol=0.2) == pytest.approx(4 / 6)
+    assert success_fraction([0.0, 1e-9, 1.0], 0.0, rtol=0.1, atol=1e-6) == pytest.approx(2 / 3)
+    with pytest.raises(ValueError, match="global_optimum == 0"):
+        objective_gap([1.0], 0.0)
+    with pytest.raises(ValueError, match=">= 0"):
+        success_fraction([1.0], 1.0, rtol=-1.0)
+    with pytest.raises(ValueError, match="at least one"):
+        success_fraction([], 1.0, rtol=0.1)
+    with pytest.raises(ValueError, match="finite"):
+        objective_gap([1.0], np.nan)
