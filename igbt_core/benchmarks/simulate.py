@@ -35,13 +35,18 @@ def _sigma(y: np.ndarray) -> np.ndarray:
 
 
 def _scipy_outputs(
-    theta: np.ndarray, packed: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]], method: str,
-    rtol: float, atol: float, neg_tol: float,
+    theta: np.ndarray,
+    packed: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]],
+    method: str,
+    rtol: float,
+    atol: float,
+    neg_tol: float,
 ) -> tuple[list[np.ndarray], bool]:
     """Outputs (n_out, 3) per experiment of the hand-written model; feasible flag."""
     ys = []
     ok_all = True
     for x0, seg_t, seg_w, t_out in packed:
+
         def rhs(x: np.ndarray, w: np.ndarray) -> np.ndarray:
             return cs.reference_rhs(x, theta, w[0], w[1], None)
 
@@ -49,7 +54,14 @@ def _scipy_outputs(
             return cs.reference_jac(x, theta, w[0], w[1], None)
 
         X, ok = integrate_segments(
-            rhs, x0, seg_t, seg_w, t_out, method=method, rtol=rtol, atol=atol,
+            rhs,
+            x0,
+            seg_t,
+            seg_w,
+            t_out,
+            method=method,
+            rtol=rtol,
+            atol=atol,
             jac=jac if method == "odeint" else None,
         )
         if ok and np.any(X[:, :3] < -neg_tol):
@@ -92,9 +104,9 @@ def bench_simulate(
     packed = []
     for e in exps:
         seg_t, seg_w = segments(system, e, spec.constants)
-        x0 = np.array(
-            [e.initial_state["c_S"], e.initial_state["c_X"], e.initial_state["c_P"], 1.0]
-        ) * float(e.initial_state["V"])
+        x0 = np.array([e.initial_state["c_S"], e.initial_state["c_X"], e.initial_state["c_P"], 1.0]) * float(
+            e.initial_state["V"]
+        )
         x0[3] = float(e.initial_state["V"])
         packed.append((x0, seg_t, seg_w, np.asarray(e.t_out)))
 

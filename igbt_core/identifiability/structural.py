@@ -24,7 +24,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from fractions import Fraction
 
 import numpy as np
@@ -341,12 +341,55 @@ class _Compiler:
         return self._emit("exp", (arg,), label=str(expr))
 
 
+def _potentials(exprs: Sequence[sp.Expr]) -> dict[tuple[str, sp.Expr], sp.Expr]:
+    """Non-constant exp/log terms with their potential ``φ`` (``exp(φ)``; ``log(a) = φ``)."""
+    found: dict[tuple[str, sp.Expr], sp.Expr] = {}
+    for expr in exprs:
+        for term in expr.atoms(sp.exp, sp.log, sp.Pow):
+            if term.is_number:
+                continue
+            if isinstance(term, sp.exp):
+                found["exp", term] = term.args[0]
+            elif isinstance(term, sp.log):
+                found["log", term] = term
+            elif not term.exp.is_number:  # b**e -> exp(e log b), and log b
+                found["exp", term] = term.exp * sp.log(term.base)
+                found["log", sp.log(term.base)] = sp.log(term.base)
+    return found
+
+
+def _rational_ratio(phi: sp.Expr, psi: sp.Expr) -> sp.Rational | None:
+    """``r`` if ``∇φ = r ∇ψ`` with a rational constant ``r`` (then ``φ - r ψ`` is constant)."""
+    symbols = sorted(phi.free_symbols | psi.free_symbols, key=str)
+    pairs = [(sp.diff(phi, s), sp.diff(psi, s)) for s in symbols]
+    ratio = next((sp.cancel(a / b) for a, b in pairs if b != 0), None)
+    if not isinstance(ratio, sp.Rational):
+        return None
+    return ratio if all(sp.cancel(a - ratio * b) == 0 for a, b in pairs) else None
+
+
+def _check_independent(exprs: Sequence[sp.Expr]) -> None:
+    """Refuse pairs like ``exp(x), exp(2x)`` or ``log(x), log(3x²)``: their generic values at
+    ``t = 0`` would have to satisfy an algebraic relation, which random values do not."""
+    terms = list(_potentials(exprs).items())
+    for i, ((kind, term), phi) in enumerate(terms):
+        for (other_kind, other), psi in terms[i + 1 :]:
+            ratio = _rational_ratio(phi, psi) if kind == other_kind else None
+            if ratio is not None:
+                raise ValueError(
+                    f"unsupported terms {term} and {other}: algebraically dependent ({kind} potentials "
+                    f"differ by the factor {ratio} up to a constant), so their values at t = 0 cannot be "
+                    f"drawn independently; rewrite the model with a single {kind} term (e.g. an extra state)"
+                )
+
+
 def _compile(system: SymbolicSystem, output_index: Sequence[int], relaxed: bool) -> _Program:
     """Compile ``rhs`` and the selected ``outputs`` into one straight-line program (via cse)."""
     if len(system.rhs) != len(system.states):
         raise ValueError("system.rhs must have one expression per state")
     exprs = [_rationalise(sp.sympify(e)) for e in system.rhs]
     exprs += [_rationalise(sp.sympify(system.outputs[i])) for i in output_index]
+    _check_independent(exprs)
     replacements, reduced = sp.cse(exprs, symbols=sp.numbered_symbols("cse", cls=sp.Dummy))
     compiler = _Compiler(system, relaxed)
     for symbol, sub in replacements:
@@ -591,14 +634,15 @@ def rank_mod_p(matrix: np.ndarray, prime: int = PRIME) -> int:
 
 @dataclass
 class _Target:
-    """The rows from some outputs, grown until the full-coordinate rank stalls."""
+    """The rows from some outputs: ``full`` spans them on all coordinates, ``unknown`` on the
+    unknown columns only (the matrix whose rank is reported)."""
 
     outputs: tuple[int, ...]
-    full: _Basis
-    rows: list[list[Int64Array]]  # rows[k]: the gradients of order k (one per output)
+    full: _Basis = field(default_factory=_Basis)
+    unknown: _Basis = field(default_factory=_Basis)
+    history: list[int] = field(default_factory=list)  # rank on the unknowns after each order
     stall: int = 0
     done: bool = False
-    converged: bool = False
     n_derivatives: int = 0
 
 
@@ -611,41 +655,24 @@ class _PointResult:
     converged: bool
 
 
-def _grow_targets(solver: _TaylorSolver, targets: list[_Target], n_coords: int, max_order: int) -> None:
-    """Add Taylor orders 0, 1, ... until every target's rank stalled (or ``max_order``).
+def _add_order(target: _Target, coefficients: Int64Array, cols: list[int], n_coords: int, k: int) -> None:
+    """Add the order-``k`` gradients of ``target``'s outputs and apply the stopping rule.
 
     The stall test uses the gradient with respect to *all* coordinates ``(x0, θ)``: for these the
     span of ``d L_f^k h`` is closed under ``L_f`` once it stops growing, so a stall is final (the
-    extra ``_PATIENCE - 1`` orders are a safety margin). The projection onto the unknown columns
-    can then not grow either, even when some initial states are known.
+    extra ``_PATIENCE - 1`` orders are a safety margin), and the projection onto the unknown
+    columns can then not grow either, even when some initial states are known.
     """
-    for k in range(max_order + 1):
-        coefficients = solver.next_order()
-        for target in targets:
-            if target.done:
-                continue
-            rows = [coefficients[out, 1:].copy() for out in target.outputs]
-            grew = [target.full.add(row) for row in rows]
-            target.rows.append(rows)
-            target.stall = 0 if any(grew) else target.stall + 1
-            target.n_derivatives = k
-            if target.full.rank == n_coords or target.stall >= _PATIENCE:
-                target.done = target.converged = True
-        if all(t.done for t in targets):
-            return
-
-
-def _summarise(target: _Target, unknown_cols: Sequence[int]) -> _PointResult:
-    """Rank and per-column identifiability of ``target``'s matrix restricted to the unknowns."""
-    basis = _Basis()
-    history: list[int] = []
-    cols = list(unknown_cols)
-    for rows in target.rows:
-        for row in rows:
-            basis.add(row[cols])
-        history.append(basis.rank)
-    identifiable = tuple(basis.contains_unit(j) for j in range(len(cols)))
-    return _PointResult(basis.rank, identifiable, target.n_derivatives, tuple(history), target.converged)
+    grew = False
+    for out in target.outputs:
+        row = coefficients[out, 1:]
+        grew = target.full.add(row) or grew
+        target.unknown.add(row[cols])
+    target.history.append(target.unknown.rank)
+    target.stall = 0 if grew else target.stall + 1
+    target.n_derivatives = k
+    complete = target.unknown.rank == len(cols) or target.full.rank == n_coords
+    target.done = complete or target.stall >= _PATIENCE
 
 
 def _analyse_point(
@@ -655,11 +682,30 @@ def _analyse_point(
     target_outputs: Sequence[tuple[int, ...]],
     max_order: int,
 ) -> list[_PointResult]:
-    """Rank test at one point for each group of outputs in ``target_outputs``."""
+    """Rank test at one point for each group of outputs in ``target_outputs``.
+
+    Taylor orders 0, 1, ... are added until every target is done (or ``max_order``).
+    """
     solver = _TaylorSolver(program, point, max_order)
-    targets = [_Target(outs, _Basis(), []) for outs in target_outputs]
-    _grow_targets(solver, targets, program.n_coords, max_order)
-    return [_summarise(t, unknown_cols) for t in targets]
+    targets = [_Target(outs) for outs in target_outputs]
+    cols = list(unknown_cols)
+    for k in range(max_order + 1):
+        coefficients = solver.next_order()
+        for target in targets:
+            if not target.done:
+                _add_order(target, coefficients, cols, program.n_coords, k)
+        if all(t.done for t in targets):
+            break
+    return [
+        _PointResult(
+            rank=t.unknown.rank,
+            identifiable=tuple(t.unknown.contains_unit(j) for j in range(len(cols))),
+            n_derivatives=t.n_derivatives,
+            history=tuple(t.history),
+            converged=t.done,
+        )
+        for t in targets
+    ]
 
 
 def _combine(results: Sequence[_PointResult]) -> _PointResult:

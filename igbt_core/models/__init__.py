@@ -15,6 +15,17 @@ from .spec import State as State
 from .symbolic import SymbolicSystem as SymbolicSystem
 
 __all__ = [
-    "BUILTIN_MODELS", "CompiledModel", "ExpressionError", "ModelSpec", "Parameter", "SpecError", "State",
-    "SymbolicSystem", "compile_system", "fedbatch", "fedbatch_haldane", "get_builtin", "parse_expression",
+    "BUILTIN_MODELS",
+    "CompiledModel",
+    "ExpressionError",
+    "ModelSpec",
+    "Parameter",
+    "SpecError",
+    "State",
+    "SymbolicSystem",
+    "compile_system",
+    "fedbatch",
+    "fedbatch_haldane",
+    "get_builtin",
+    "parse_expression",
 ]

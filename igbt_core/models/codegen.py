@@ -114,7 +114,7 @@ def _assignments(exprs: list[tuple[str, sp.Expr]], printer: _Printer, indent: st
         return [indent + "pass"]
     targets = [t for t, _ in exprs]
     values = [e for _, e in exprs]
-    repl, reduced = sp.cse(values, symbols=sp.numbered_symbols("_t"), optimizations="basic")
+    repl, reduced = sp.cse(values, symbols=sp.numbered_symbols("_t"), optimizations=None, order="none")
     lines = []
     for sym, val in repl:
         lines.append(f"{indent}{sym} = {printer.doprint(val)}")
@@ -134,8 +134,14 @@ def generate_source(system: SymbolicSystem, key: str) -> str:
     jac = [[sp.diff(f[i], xs[j]) for j in range(nx)] for i in range(nx)]
     jacp = [[sp.diff(f[i], ps[j]) for j in range(n_p)] for i in range(nx)]
     # directional derivatives along v: (DJ[v])_il = Σ_k ∂J_il/∂x_k v_k, same for Jp
-    dj = [[sum((sp.diff(jac[i][l], xs[k]) * v[k] for k in range(nx)), sp.Integer(0)) for l in range(nx)] for i in range(nx)]
-    djp = [[sum((sp.diff(jacp[i][j], xs[k]) * v[k] for k in range(nx)), sp.Integer(0)) for j in range(n_p)] for i in range(nx)]
+    dj = [
+        [sum((sp.diff(jac[i][l], xs[k]) * v[k] for k in range(nx)), sp.Integer(0)) for l in range(nx)]
+        for i in range(nx)
+    ]
+    djp = [
+        [sum((sp.diff(jacp[i][j], xs[k]) * v[k] for k in range(nx)), sp.Integer(0)) for j in range(n_p)]
+        for i in range(nx)
+    ]
     hx = [[sp.diff(h[i], xs[j]) for j in range(nx)] for i in range(ny)]
     hp = [[sp.diff(h[i], ps[j]) for j in range(n_p)] for i in range(ny)]
 
@@ -153,7 +159,11 @@ def generate_source(system: SymbolicSystem, key: str) -> str:
     def zero(name: str, rows: int, cols: int) -> list[str]:
         if rows == 0 or cols == 0:
             return []
-        return [f"    for _i in range({rows}):", f"        for _j in range({cols}):", f"            {name}[_i, _j] = 0.0"]
+        return [
+            f"    for _i in range({rows}):",
+            f"        for _j in range({cols}):",
+            f"            {name}[_i, _j] = 0.0",
+        ]
 
     ind = "    "
     src = [

@@ -58,9 +58,7 @@ def parse_expression(text: str, symbols: Mapping[str, sp.Symbol], *, field: str 
     if not isinstance(text, str):
         raise ExpressionError(f"expected an expression string, got {type(text).__name__}", field=field)
     if len(text) > LIMITS["max_chars"]:
-        raise ExpressionError(
-            f"expression longer than {LIMITS['max_chars']} characters", field=field, token=text[:20]
-        )
+        raise ExpressionError(f"expression longer than {LIMITS['max_chars']} characters", field=field, token=text[:20])
     if not text.strip():
         raise ExpressionError("empty expression", field=field)
     try:
@@ -136,9 +134,7 @@ class _Translator:
         exponent = self.visit(exponent_node, depth + 1)
         if exponent.is_number:
             if abs(float(exponent)) > LIMITS["max_abs_exponent"]:
-                raise self.fail(
-                    f"exponent beyond ±{LIMITS['max_abs_exponent']}", _token(exponent_node)
-                )
+                raise self.fail(f"exponent beyond ±{LIMITS['max_abs_exponent']}", _token(exponent_node))
             if base.is_number and base == 0 and float(exponent) < 0:
                 raise self.fail("division by a literal zero", "0**negative")
         return base**exponent

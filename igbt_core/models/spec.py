@@ -142,10 +142,7 @@ class ModelSpec:
     def _parsed(self) -> tuple[dict[str, sp.Expr], dict[str, sp.Expr], dict[str, sp.Expr]]:
         base: dict[str, sp.Expr] = {}
         for name in (
-            [s.name for s in self.states]
-            + [p.name for p in self.parameters]
-            + list(self.inputs)
-            + list(self.constants)
+            [s.name for s in self.states] + [p.name for p in self.parameters] + list(self.inputs) + list(self.constants)
         ):
             base[name] = sp.Symbol(name, real=True)
         scope: dict[str, sp.Expr] = dict(base)
@@ -222,9 +219,7 @@ class ModelSpec:
             name = sorted(unknown)[0]
             raise SpecError("not a parameter", field=f"bounds.{name}", token=name)
         params = tuple(
-            replace(p, lower=float(bounds[p.name][0]), upper=float(bounds[p.name][1]))
-            if p.name in bounds
-            else p
+            replace(p, lower=float(bounds[p.name][0]), upper=float(bounds[p.name][1])) if p.name in bounds else p
             for p in self.parameters
         )
         return replace(self, parameters=params)
@@ -271,8 +266,16 @@ class ModelSpec:
         if not isinstance(data, Mapping):
             raise SpecError("must be a JSON object", field="spec")
         allowed = {
-            "name", "description", "states", "inputs", "constants", "parameters",
-            "rates", "derivatives", "outputs", "effects",
+            "name",
+            "description",
+            "states",
+            "inputs",
+            "constants",
+            "parameters",
+            "rates",
+            "derivatives",
+            "outputs",
+            "effects",
         }
         extra = set(data) - allowed
         if extra:

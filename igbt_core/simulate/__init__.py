@@ -11,6 +11,13 @@ from .experiment import Experiment as Experiment
 from .experiment import ExperimentError as ExperimentError
 
 __all__ = [
-    "STATUS", "Experiment", "ExperimentError", "PreparedExperiments", "SimOptions", "SimulationResult",
-    "compile_model", "prepare", "simulate",
+    "STATUS",
+    "Experiment",
+    "ExperimentError",
+    "PreparedExperiments",
+    "SimOptions",
+    "SimulationResult",
+    "compile_model",
+    "prepare",
+    "simulate",
 ]

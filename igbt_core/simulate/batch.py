@@ -156,7 +156,7 @@ def _pack_experiments(
     for i, (exp, (times, w)) in enumerate(zip(experiments, segs, strict=True)):
         X0[i] = initial_state_vector(system, exp)
         seg_t[i, : len(times)] = times
-        seg_t[i, len(times):] = times[-1]
+        seg_t[i, len(times) :] = times[-1]
         nseg[i] = len(times) - 1
         seg_w[i, : len(w)] = w
         t = np.sort(np.asarray(exp.t_out, dtype=float))
@@ -206,11 +206,32 @@ def simulate(
     P_run[bad_theta] = 1.0
     with _NUMBA_LOCK:
         integrate_batch(
-            compiled.rhs, compiled.jac, compiled.jacp, compiled.djac, compiled.out, compiled.dout,
-            P_run, X0, seg_t, nseg, seg_w, t_out, nout,
-            opts.rtol, opts.atol, opts.max_steps, neg_tol, nonneg, sensitivities, opts.sens_error_control,
+            compiled.rhs,
+            compiled.jac,
+            compiled.jacp,
+            compiled.djac,
+            compiled.out,
+            compiled.dout,
+            P_run,
+            X0,
+            seg_t,
+            nseg,
+            seg_w,
+            t_out,
+            nout,
+            opts.rtol,
+            opts.atol,
+            opts.max_steps,
+            neg_tol,
+            nonneg,
+            sensitivities,
+            opts.sens_error_control,
             opts.fixed_step,
-            Y, X, dY, status, steps,
+            Y,
+            X,
+            dY,
+            status,
+            steps,
         )
     status[bad_theta] = 3
     failed = status != 0

@@ -66,7 +66,9 @@ class Experiment:
                     raise ExperimentError("each piece is [t_start, t_end, value]", field=f"inputs.{name}[{i}]")
                 a, b, v = (float(z) for z in piece)
                 if not (math.isfinite(a) and math.isfinite(b) and math.isfinite(v)) or b <= a:
-                    raise ExperimentError("needs finite t_start < t_end and a finite value", field=f"inputs.{name}[{i}]")
+                    raise ExperimentError(
+                        "needs finite t_start < t_end and a finite value", field=f"inputs.{name}[{i}]"
+                    )
         for name, v in self.initial_state.items():
             if not math.isfinite(float(v)):
                 raise ExperimentError("must be finite", field=f"initial_state.{name}")
@@ -165,5 +167,5 @@ def segments(
         for a, b, v in experiment.inputs.get(name, []):
             inside = (mids > float(a)) & (mids < float(b))
             w[inside, j] += float(v)  # overlapping pieces add up
-    w[:, len(inputs):] = cvals
+    w[:, len(inputs) :] = cvals
     return times, w

@@ -25,7 +25,7 @@ def integrate_segments(
     x0: np.ndarray,
     seg_t: np.ndarray,
     seg_w: np.ndarray,
-    t_out: Sequence[float],
+    t_out_seq: Sequence[float] | np.ndarray,
     *,
     method: str = "LSODA",
     rtol: float = 1e-6,
@@ -38,7 +38,7 @@ def integrate_segments(
     ``method`` is a ``solve_ivp`` method name, or ``"odeint"`` for scipy's LSODA wrapper.
     Returns ``(X, ok)``; on failure the remaining rows are NaN and ``ok`` is False.
     """
-    t_out = np.asarray(t_out, dtype=float)
+    t_out = np.asarray(t_out_seq, dtype=float)
     X = np.full((t_out.size, x0.size), np.nan)
     x = np.asarray(x0, dtype=float).copy()
     j = 0
@@ -60,10 +60,10 @@ def integrate_segments(
             if method == "odeint":
                 grid = np.concatenate([[a], t_eval])
                 sol, info = odeint(
-                    lambda x_, t_: rhs(x_, w),
+                    lambda x_, t_, w=w: rhs(x_, w),
                     x,
                     grid,
-                    Dfun=(lambda x_, t_: jac(x_, w)) if jac is not None else None,
+                    Dfun=(lambda x_, t_, w=w: jac(x_, w)) if jac is not None else None,
                     rtol=rtol,
                     atol=atol,
                     mxstep=200_000,
@@ -74,14 +74,14 @@ def integrate_segments(
                 values = sol[1:]
             else:
                 res = solve_ivp(
-                    lambda t_, x_: rhs(x_, w),
+                    lambda t_, x_, w=w: rhs(x_, w),
                     (a, b),
                     x,
                     method=method,
                     t_eval=t_eval,
                     rtol=rtol,
                     atol=atol,
-                    jac=(lambda t_, x_: jac(x_, w)) if jac is not None else None,
+                    jac=(lambda t_, x_, w=w: jac(x_, w)) if jac is not None else None,
                     max_step=max_step,
                 )
                 if res.status != 0 or res.y.shape[1] != t_eval.size:

@@ -142,10 +142,30 @@ def _record(out, dout, p, w, x, S, with_sens, yv, Hx, Hp, yrow, xrow, dyrow):  #
 
 @njit(cache=True, nogil=True)
 def _integrate_one(  # type: ignore[no-untyped-def]
-    rhs, jac, jacp, djac, out, dout,
-    p, x0, seg_t, nseg, seg_w, t_out, nout,
-    rtol, atol, max_steps, neg_tol, nonneg, with_sens, sens_err, h_fixed,
-    yout, xout, dyout,
+    rhs,
+    jac,
+    jacp,
+    djac,
+    out,
+    dout,
+    p,
+    x0,
+    seg_t,
+    nseg,
+    seg_w,
+    t_out,
+    nout,
+    rtol,
+    atol,
+    max_steps,
+    neg_tol,
+    nonneg,
+    with_sens,
+    sens_err,
+    h_fixed,
+    yout,
+    xout,
+    dyout,
 ):
     """Integrate one (sample, experiment) task. Returns (status, accepted steps, rejected steps)."""
     nx = x0.shape[0]
@@ -309,8 +329,11 @@ def _integrate_one(  # type: ignore[no-untyped-def]
                                 Sa[i, q] = S[i, q] + _A41 * kS[0, i, q] + _A42 * kS[1, i, q] + _A43 * kS[2, i, q]
                             elif st == 4:
                                 Sa[i, q] = (
-                                    S[i, q] + _A51 * kS[0, i, q] + _A52 * kS[1, i, q]
-                                    + _A53 * kS[2, i, q] + _A54 * kS[3, i, q]
+                                    S[i, q]
+                                    + _A51 * kS[0, i, q]
+                                    + _A52 * kS[1, i, q]
+                                    + _A53 * kS[2, i, q]
+                                    + _A54 * kS[3, i, q]
                                 )
                             else:
                                 Sa[i, q] += kS[4, i, q]
@@ -338,13 +361,15 @@ def _integrate_one(  # type: ignore[no-untyped-def]
                                 s += (_C41 * kS[0, i, q] + _C42 * kS[1, i, q] + _C43 * kS[2, i, q]) / h_try
                             elif st == 4:
                                 s += (
-                                    _C51 * kS[0, i, q] + _C52 * kS[1, i, q]
-                                    + _C53 * kS[2, i, q] + _C54 * kS[3, i, q]
+                                    _C51 * kS[0, i, q] + _C52 * kS[1, i, q] + _C53 * kS[2, i, q] + _C54 * kS[3, i, q]
                                 ) / h_try
                             elif st == 5:
                                 s += (
-                                    _C61 * kS[0, i, q] + _C62 * kS[1, i, q] + _C63 * kS[2, i, q]
-                                    + _C64 * kS[3, i, q] + _C65 * kS[4, i, q]
+                                    _C61 * kS[0, i, q]
+                                    + _C62 * kS[1, i, q]
+                                    + _C63 * kS[2, i, q]
+                                    + _C64 * kS[3, i, q]
+                                    + _C65 * kS[4, i, q]
                                 ) / h_try
                             fS[i, q] = s
                     _solve_cols(W, piv, fS, col)
@@ -416,7 +441,12 @@ def _integrate_one(  # type: ignore[no-untyped-def]
 
 
 _SIG_BATCH = types.void(
-    FT_RHS, FT_JAC, FT_JACP, FT_DJAC, FT_OUT, FT_DOUT,
+    FT_RHS,
+    FT_JAC,
+    FT_JACP,
+    FT_DJAC,
+    FT_OUT,
+    FT_DOUT,
     types.float64[:, ::1],  # P (n, np)
     types.float64[:, ::1],  # X0 (ne, nx)
     types.float64[:, ::1],  # seg_t (ne, maxseg+1)
@@ -442,10 +472,32 @@ _SIG_BATCH = types.void(
 
 @njit(_SIG_BATCH, cache=True, parallel=True, nogil=True)
 def integrate_batch(  # type: ignore[no-untyped-def]
-    rhs, jac, jacp, djac, out, dout,
-    P, X0, seg_t, nseg, seg_w, t_out, nout,
-    rtol, atol, max_steps, neg_tol, nonneg, with_sens, sens_err, h_fixed,
-    Y, X, dY, status, steps,
+    rhs,
+    jac,
+    jacp,
+    djac,
+    out,
+    dout,
+    P,
+    X0,
+    seg_t,
+    nseg,
+    seg_w,
+    t_out,
+    nout,
+    rtol,
+    atol,
+    max_steps,
+    neg_tol,
+    nonneg,
+    with_sens,
+    sens_err,
+    h_fixed,
+    Y,
+    X,
+    dY,
+    status,
+    steps,
 ):
     """Integrate every (sample, experiment) pair, in parallel over tasks; fills the outputs."""
     n = P.shape[0]
@@ -455,10 +507,30 @@ def integrate_batch(  # type: ignore[no-untyped-def]
         e = task % ne
         dy = dY[i, e] if with_sens else dY[0, 0]
         st, acc, rej = _integrate_one(
-            rhs, jac, jacp, djac, out, dout,
-            P[i], X0[e], seg_t[e], nseg[e], seg_w[e], t_out[e], nout[e],
-            rtol, atol, max_steps, neg_tol, nonneg, with_sens, sens_err, h_fixed,
-            Y[i, e], X[i, e], dy,
+            rhs,
+            jac,
+            jacp,
+            djac,
+            out,
+            dout,
+            P[i],
+            X0[e],
+            seg_t[e],
+            nseg[e],
+            seg_w[e],
+            t_out[e],
+            nout[e],
+            rtol,
+            atol,
+            max_steps,
+            neg_tol,
+            nonneg,
+            with_sens,
+            sens_err,
+            h_fixed,
+            Y[i, e],
+            X[i, e],
+            dy,
         )
         status[i, e] = st
         steps[i, e, 0] = acc

@@ -126,8 +126,29 @@ def test_arbitrary_text_never_escapes(text):
 @given(
     st.lists(
         st.sampled_from(
-            ["__import__", "x", ".", "(", ")", "lambda", ":", "**", "9", "exp", ",", "[", "]", "'a'", "__class__",
-             "+", "/", "0", "getattr", "y", " "]
+            [
+                "__import__",
+                "x",
+                ".",
+                "(",
+                ")",
+                "lambda",
+                ":",
+                "**",
+                "9",
+                "exp",
+                ",",
+                "[",
+                "]",
+                "'a'",
+                "__class__",
+                "+",
+                "/",
+                "0",
+                "getattr",
+                "y",
+                " ",
+            ]
         ),
         max_size=25,
     )

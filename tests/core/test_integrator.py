@@ -108,7 +108,11 @@ def test_robertson_against_tight_radau():
     assert STATUS[int(res.status[0, 0])] == "ok"
 
     def f(t, y):
-        return [-k[0] * y[0] + k[2] * y[1] * y[2], k[0] * y[0] - k[2] * y[1] * y[2] - k[1] * y[1] ** 2, k[1] * y[1] ** 2]
+        return [
+            -k[0] * y[0] + k[2] * y[1] * y[2],
+            k[0] * y[0] - k[2] * y[1] * y[2] - k[1] * y[1] ** 2,
+            k[1] * y[1] ** 2,
+        ]
 
     def jac(t, y):
         return [
@@ -143,7 +147,7 @@ def test_feed_switching_exact():
     exp = Experiment(id="s", initial_state={"x": 2.0}, t_end=8.0, t_out=tuple(t_out), inputs={"u": pieces})
 
     def exact(t):
-        x, t0 = 2.0, 0.0
+        x = 2.0
         cuts = sorted({0.0, 8.0, *[p[0] for p in pieces], *[p[1] for p in pieces]})
         for a, b in zip(cuts[:-1], cuts[1:]):
             u = sum(v for (s, e, v) in pieces if s <= a and b <= e)
@@ -151,7 +155,6 @@ def test_feed_switching_exact():
             if end <= a:
                 break
             x = u / k + (x - u / k) * math.exp(-k * (end - a))
-            t0 = end
         return x
 
     res = simulate(SWITCH, np.array([k]), [exp], options=SimOptions(rtol=1e-10, atol=1e-12))
@@ -192,7 +195,13 @@ def test_case_study_against_handwritten_reference():
             seg_t, seg_w = segments(sysm, exp, spec.constants)
             X, ok = integrate_segments(
                 lambda x, w, th=P[i]: cs.reference_rhs(x, th, w[0], w[1], None),
-                initial_state_vector(sysm, exp), seg_t, seg_w, exp.t_out, method="odeint", rtol=1e-11, atol=1e-13,
+                initial_state_vector(sysm, exp),
+                seg_t,
+                seg_w,
+                exp.t_out,
+                method="odeint",
+                rtol=1e-11,
+                atol=1e-13,
                 jac=lambda x, w, th=P[i]: cs.reference_jac(x, th, w[0], w[1], None),
             )
             assert ok and res.status[i, e] == 0
@@ -262,8 +271,13 @@ def test_initial_state_from_concentrations_and_errors():
     with pytest.raises(ExperimentError) as info:
         simulate(spec, cs.case_study().plant_params, [bad])
     assert "initial_state" in info.value.field
-    unknown = Experiment(id="e", initial_state={"m_S": 1, "m_X": 1, "m_P": 0, "V": 1}, t_end=1.0, t_out=(1.0,),
-                         inputs={"u_Q": [[0, 1, 1]]})
+    unknown = Experiment(
+        id="e",
+        initial_state={"m_S": 1, "m_X": 1, "m_P": 0, "V": 1},
+        t_end=1.0,
+        t_out=(1.0,),
+        inputs={"u_Q": [[0, 1, 1]]},
+    )
     with pytest.raises(ExperimentError) as info:
         simulate(spec, cs.case_study().plant_params, [unknown])
     assert info.value.field == "inputs.u_Q"

@@ -104,6 +104,9 @@ def test_case_study_known_ics_everything_identifiable(case_study):
     print(f"\ncase study, known ICs: {result.seconds * 1e3:.1f} ms\n{result.m_id}")
     np.testing.assert_array_equal(result.m_id, np.ones((3, 8), dtype=np.int8))
     assert result.ranks == {"c_S": 8, "c_X": 8, "c_P": 8}
+    # h itself has no θ-gradient; each Lie derivative adds one rank, so 8 of them are needed
+    assert result.n_derivatives == {"c_S": 8, "c_X": 8, "c_P": 8}
+    assert result.rank_history["c_S"] == (0, 1, 2, 3, 4, 5, 6, 7, 8)
     assert result.known_states == ("m_S", "m_X", "m_P", "V")
     assert result.unknowns == PARAMS
 
@@ -265,6 +268,15 @@ def test_unsupported_terms_raise(term, name):
     x, k = sp.symbols("x k")
     with pytest.raises(ValueError, match=rf"unsupported term .*{name}"):
         structural_identifiability(_system([x], [k], [-k * term], [x]))
+
+
+def test_algebraically_dependent_exps_raise():
+    x, k, a = sp.symbols("x k a")
+    system = _system([x], [k, a], [-k * sp.exp(-a * x) * x + sp.exp(1 - 2 * a * x)], [x])
+    with pytest.raises(ValueError, match="algebraically dependent"):
+        structural_identifiability(system)
+    independent = _system([x], [k, a], [-k * sp.exp(-a * x) + sp.exp(-k * x)], [x])
+    assert _ident(structural_identifiability(independent)) == {"k", "a"}
 
 
 def test_non_integer_power_raises():
