@@ -98,9 +98,7 @@ class Problem:
             by_exp[m.experiment_id].append(m)
         self.by_experiment = by_exp
         fit = [e for e in self.experiments if e.id in fit_ids and by_exp[e.id]]
-        self.fit_experiments = tuple(
-            e.with_t_out(sorted({m.t for m in by_exp[e.id]})) for e in fit
-        )
+        self.fit_experiments = tuple(e.with_t_out(sorted({m.t for m in by_exp[e.id]})) for e in fit)
         self._build_index()
 
     # ------------------------------------------------------------------ indexing

@@ -41,6 +41,7 @@ def _time_compile(spec: ModelSpec) -> float:
 
 def bench_compile() -> dict[str, Any]:
     """Seconds until a new variant simulates (cold) and until the same variant simulates in a fresh process."""
+    _time_compile(fedbatch())  # the generic integrator itself is compiled once (or loaded) first
     nonce = uuid.uuid4().int % 10**9
     cold = _time_compile(variant(nonce))
     code = (

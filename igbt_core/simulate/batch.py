@@ -31,7 +31,7 @@ class SimOptions:
     atol: float = 1e-8
     max_steps: int = 20_000
     neg_tol: float = 1e-6  # absolute tolerance below zero for non-negative states
-    sens_error_control: bool = True  # include sensitivities in the step-size control
+    sens_error_control: bool = False  # also control the sensitivities' local error (slower; states control it well)
     fixed_step: float = 0.0  # > 0: constant steps, no error control (convergence-order tests only)
 
     def __post_init__(self) -> None:

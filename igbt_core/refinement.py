@@ -1,0 +1,276 @@
+"""Stage 2 refinement inside a box (log10 θ): gradient multi-start and a GA hybrid.
+
+* ``least_squares``: scipy's trust-region reflective solver on r(θ) with the Jacobian from
+  forward sensitivities and bounds in log10 (the default local solver).
+* ``gradient``: an fmincon-like bound-constrained quasi-Newton solver (L-BFGS-B) on Φ with the
+  analytic gradient ∇Φ = −2 Σ (y^M − y)ᵀ C⁻¹ ∂y/∂θ (eq 6 with the correct sign).
+* ``ga_hybrid``: an evolutionary population search (scipy ``differential_evolution``:
+  mutation, crossover and selection on a population of ``n_pop`` evaluated as one batch per
+  generation, explicit ``numpy.random.Generator``), then local refinement of the best.
+
+Every run counts objective evaluations as the paper does (eqs 21–22): one evaluation is one
+Φ evaluation = one simulation of the fit experiments; state-only and sensitivity simulations
+are also counted separately, and the best-so-far Φ is recorded against the evaluation count.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.optimize import differential_evolution, least_squares, minimize
+
+from .problem import Problem
+from .sampling import latin_hypercube_log10
+
+__all__ = ["LocalRun", "RefinementResult", "local_refine", "multistart", "ga_hybrid", "Tracker"]
+
+_PENALTY = 1e6  # residual magnitude standing in for a failed simulation (rejects the trial step)
+
+
+@dataclass
+class Tracker:
+    """Evaluation accounting and the convergence history (best Φ after each evaluation)."""
+
+    budget: int | None = None  # max objective evaluations (None: unlimited)
+    n_eval: int = 0
+    best_phi: float = math.inf
+    best_x: np.ndarray | None = None
+    history: list[tuple[int, float]] = field(default_factory=list)
+
+    def remaining(self) -> int:
+        return (self.budget - self.n_eval) if self.budget is not None else 10**9
+
+    def record(self, x: np.ndarray, phi: float, count: int = 1) -> None:
+        self.n_eval += count
+        if phi < self.best_phi:
+            self.best_phi = float(phi)
+            self.best_x = np.array(x, dtype=float)
+        self.history.append((self.n_eval, self.best_phi))
+
+
+class _BudgetExhausted(Exception):
+    pass
+
+
+@dataclass(frozen=True)
+class LocalRun:
+    x0: np.ndarray  # log10 start
+    x: np.ndarray  # log10 result
+    phi: float
+    n_eval: int  # objective evaluations of this run (fmincon's funcCount analogue)
+    n_jac: int
+    status: str
+
+
+@dataclass(frozen=True)
+class RefinementResult:
+    x: np.ndarray  # best log10 θ
+    phi: float
+    runs: tuple[LocalRun, ...]
+    n_eval: int
+    history: tuple[tuple[int, float], ...]
+    seconds: float
+
+    @property
+    def theta(self) -> np.ndarray:
+        return 10.0**self.x
+
+
+def _best_or(tracker: Tracker, x0: np.ndarray) -> np.ndarray:
+    return tracker.best_x if tracker.best_x is not None else x0
+
+
+def local_refine(
+    problem: Problem,
+    x0: np.ndarray,
+    lower: np.ndarray,
+    upper: np.ndarray,
+    tracker: Tracker,
+    *,
+    solver: str = "least_squares",
+    max_nfev: int = 200,
+    tol: float = 1e-8,
+) -> LocalRun:
+    """One local run from ``x0`` (log10) within [lower, upper] (log10)."""
+    lo, hi = np.asarray(lower, float), np.asarray(upper, float)
+    width = hi - lo
+    fixed = width <= 0
+    lo_eff = np.where(fixed, lo - 1e-12, lo)
+    hi_eff = np.where(fixed, hi + 1e-12, hi)
+    x0 = np.clip(np.asarray(x0, float), lo_eff, hi_eff)
+    counts = {"f": 0, "j": 0}
+    cap = min(max_nfev, tracker.remaining())
+    if cap <= 0:
+        return LocalRun(x0, x0, math.inf, 0, 0, "budget exhausted")
+
+    def fun(x: np.ndarray) -> np.ndarray:
+        if counts["f"] >= cap:
+            raise _BudgetExhausted
+        counts["f"] += 1
+        # trial points need only states; TRF asks for jac(x) only at accepted points
+        res = problem.simulate(10.0**x)
+        if not res.feasible[0]:
+            tracker.record(x, math.inf)
+            return np.full(problem.n_measurements, _PENALTY)
+        r = problem.residuals_from(res.y)[0]
+        tracker.record(x, float(r @ r))
+        return r
+
+    def jac(x: np.ndarray) -> np.ndarray:
+        counts["j"] += 1
+        out = problem.residuals_and_jacobian(x)
+        if out is None:
+            return np.zeros((problem.n_measurements, x.size))
+        return out[1]
+
+    status = "converged"
+    if solver == "least_squares":
+        try:
+            res = least_squares(
+                fun,
+                x0,
+                jac=jac,
+                bounds=(lo_eff, hi_eff),
+                method="trf",
+                x_scale="jac",
+                xtol=tol,
+                ftol=tol,
+                gtol=tol,
+                max_nfev=cap,
+            )
+            x, status, phi = res.x, str(res.message), 2.0 * float(res.cost)
+            if np.all(res.fun == _PENALTY):
+                phi = math.inf
+        except _BudgetExhausted:
+            x, status, phi = _best_or(tracker, x0), "budget exhausted", tracker.best_phi
+    elif solver == "gradient":
+
+        def fg(x: np.ndarray) -> tuple[float, np.ndarray]:
+            if counts["f"] >= cap:
+                raise _BudgetExhausted
+            counts["f"] += 1
+            counts["j"] += 1
+            out = problem.gradient(x)
+            if out is None:
+                tracker.record(x, math.inf)
+                return 1e12, np.zeros_like(x)
+            tracker.record(x, out[0])
+            return out
+
+        try:
+            res = minimize(
+                fg,
+                x0,
+                jac=True,
+                method="L-BFGS-B",
+                bounds=list(zip(lo_eff, hi_eff, strict=True)),
+                options={"maxfun": cap, "ftol": tol * 1e-3, "gtol": tol},
+            )
+            x, status, phi = res.x, str(res.message), float(res.fun) if res.fun < 1e12 else math.inf
+        except _BudgetExhausted:
+            x, status, phi = _best_or(tracker, x0), "budget exhausted", tracker.best_phi
+    else:
+        raise ValueError(f"solver must be 'least_squares' or 'gradient', not {solver!r}")
+    return LocalRun(np.asarray(x0), np.asarray(x), phi, counts["f"], counts["j"], status)
+
+
+def multistart(
+    problem: Problem,
+    starts: np.ndarray,
+    lower: np.ndarray,
+    upper: np.ndarray,
+    *,
+    solver: str = "least_squares",
+    max_nfev: int = 200,
+    budget: int | None = None,
+    tracker: Tracker | None = None,
+) -> RefinementResult:
+    """Local runs from each row of ``starts`` (log10), best kept (M1, M3, M5)."""
+    t0 = time.perf_counter()
+    tracker = tracker or Tracker(budget=budget)
+    runs = []
+    for x0 in np.atleast_2d(starts):
+        if tracker.remaining() <= 0:
+            break
+        runs.append(local_refine(problem, x0, lower, upper, tracker, solver=solver, max_nfev=max_nfev))
+    best = min(runs, key=lambda r: r.phi) if runs else None
+    x = best.x if best is not None else np.asarray(starts)[0]
+    return RefinementResult(
+        x=np.asarray(x),
+        phi=best.phi if best else math.inf,
+        runs=tuple(runs),
+        n_eval=tracker.n_eval,
+        history=tuple(tracker.history),
+        seconds=time.perf_counter() - t0,
+    )
+
+
+def lhs_starts(n: int, lower: np.ndarray, upper: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """``n`` LHS start points (log10) in the box [lower, upper] given in log10."""
+    lo, hi = 10.0 ** np.asarray(lower), 10.0 ** np.asarray(upper)
+    return np.log10(latin_hypercube_log10(n, lo, hi, rng, allow_degenerate=True))
+
+
+def ga_hybrid(
+    problem: Problem,
+    lower: np.ndarray,
+    upper: np.ndarray,
+    rng: np.random.Generator,
+    *,
+    n_pop: int = 20,
+    n_gen: int = 10,
+    solver: str = "least_squares",
+    max_nfev: int = 200,
+    budget: int | None = None,
+) -> RefinementResult:
+    """Population search over [lower, upper] (log10), then local refinement of the best (M2, M4, M6).
+
+    The population (``n_pop`` LHS points) is evaluated as one batched simulation per
+    generation; ``n_gen`` generations give N_GA = n_pop · n_gen evaluations (eq 22).
+    """
+    t0 = time.perf_counter()
+    tracker = Tracker(budget=budget)
+    lo, hi = np.asarray(lower, float), np.asarray(upper, float)
+    fixed = hi - lo <= 0
+    lo_eff = np.where(fixed, lo - 1e-9, lo)
+    hi_eff = np.where(fixed, hi + 1e-9, hi)
+    init = lhs_starts(n_pop, lo_eff, hi_eff, rng)
+
+    def batch(xs: np.ndarray) -> np.ndarray:  # xs (d, S)
+        pts = xs.T
+        if tracker.remaining() < pts.shape[0]:
+            return np.full(pts.shape[0], np.inf)
+        res = problem.simulate(10.0**pts)
+        phi, _ = problem.objectives_from(res.y)
+        phi = np.where(res.feasible & np.isfinite(phi), phi, 1e12)
+        for p, v in zip(pts, phi, strict=True):
+            tracker.record(p, float(v))
+        return phi
+
+    differential_evolution(
+        batch,
+        list(zip(lo_eff, hi_eff, strict=True)),
+        init=init,
+        maxiter=max(n_gen - 1, 0),
+        popsize=1,
+        rng=rng,
+        polish=False,
+        vectorized=True,
+        updating="deferred",
+        tol=0.0,
+        atol=0.0,
+    )
+    start = tracker.best_x if tracker.best_x is not None else init[0]
+    run = local_refine(problem, start, lo, hi, tracker, solver=solver, max_nfev=max_nfev)
+    best_x, best_phi = (run.x, run.phi) if run.phi <= tracker.best_phi else (tracker.best_x, tracker.best_phi)
+    return RefinementResult(
+        x=np.asarray(best_x),
+        phi=float(best_phi),
+        runs=(run,),
+        n_eval=tracker.n_eval,
+        history=tuple(tracker.history),
+        seconds=time.perf_counter() - t0,
+    )

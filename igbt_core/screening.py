@@ -1,0 +1,239 @@
+"""Stage 1 screening: LHS in log10 space, per-sample trajectories cached and re-ranked.
+
+The :class:`ScreeningCache` holds the samples, each sample's outputs on each experiment's time
+grid and the per-task status. Ranking against a :class:`~igbt_core.problem.Problem` reads the
+cached outputs at the measurement times — no new simulation — so measurements can be added
+online and re-ranked at once. A changed experiment (new inputs) re-simulates only that
+experiment; a changed model invalidates the cache.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import pickle
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .models.codegen import CompiledModel
+from .problem import Problem
+from .sampling import latin_hypercube_log10
+from .simulate.batch import SimOptions, compile_model, simulate
+from .simulate.experiment import Experiment
+from .tightening import TightenedBox, ig_tightening, joint_elites, joint_tightening, output_elites
+
+__all__ = ["ScreeningCache", "Ranking", "screen", "tighten", "experiment_signature"]
+
+
+def experiment_signature(experiment: Experiment) -> str:
+    """Hash of everything in an experiment that changes its simulation (not its grid)."""
+    data = experiment.to_json()
+    data.pop("t_out", None)
+    data.pop("role", None)
+    return hashlib.sha256(json.dumps(data, sort_keys=True).encode()).hexdigest()[:16]
+
+
+@dataclass(frozen=True)
+class Ranking:
+    """Objectives of every cached sample on a problem's data."""
+
+    phi: np.ndarray  # (n,) Φ_PI, eq 3 (inf where infeasible)
+    phi_out: np.ndarray  # (n, ny) Φ_PI,ℓ, eq 5
+    feasible: np.ndarray  # (n,) bool: integrated on every fit experiment with data
+    interpolated: bool  # some measurement times were not on a cached grid
+
+
+@dataclass
+class ScreeningCache:
+    """Screening samples and their simulated outputs per experiment.
+
+    ``y[exp_id]`` has shape (n, len(grid[exp_id]), ny); ``status[exp_id]`` (n,) is the task
+    status (0 = ok, see ``igbt_core.simulate.STATUS``).
+    """
+
+    model_key: str
+    samples: np.ndarray  # (n, np) linear units
+    seed: int | None
+    grids: dict[str, np.ndarray] = field(default_factory=dict)
+    y: dict[str, np.ndarray] = field(default_factory=dict)
+    status: dict[str, np.ndarray] = field(default_factory=dict)
+    signatures: dict[str, str] = field(default_factory=dict)
+    simulations: int = 0  # sample × experiment tasks simulated so far
+
+    @property
+    def n(self) -> int:
+        return int(self.samples.shape[0])
+
+    # ------------------------------------------------------------------ building
+    @classmethod
+    def build(
+        cls,
+        model: CompiledModel,
+        experiments: Sequence[Experiment],
+        samples: np.ndarray,
+        *,
+        seed: int | None = None,
+        constants: dict[str, float] | None = None,
+        options: SimOptions | None = None,
+    ) -> ScreeningCache:
+        """Simulate ``samples`` on ``experiments`` at each experiment's ``t_out`` (its grid)."""
+        cache = cls(model_key=model.key, samples=np.asarray(samples, dtype=float), seed=seed)
+        for exp in experiments:
+            cache.update_experiment(model, exp, constants=constants, options=options)
+        return cache
+
+    def update_experiment(
+        self,
+        model: CompiledModel,
+        experiment: Experiment,
+        *,
+        constants: dict[str, float] | None = None,
+        options: SimOptions | None = None,
+        force: bool = False,
+    ) -> bool:
+        """(Re)simulate one experiment if it is new, its inputs changed or its grid grew.
+
+        Returns True when a simulation ran. Other experiments are untouched.
+        """
+        if model.key != self.model_key:
+            raise ValueError("the cache belongs to another model; build a new one")
+        sig = experiment_signature(experiment)
+        grid = np.asarray(sorted(set(experiment.t_out)), dtype=float)
+        known = self.grids.get(experiment.id)
+        if not force and known is not None and self.signatures.get(experiment.id) == sig:
+            if np.all(np.isin(grid, known)):
+                return False
+            grid = np.union1d(grid, known)
+        res = simulate(
+            model, self.samples, [experiment.with_t_out(grid.tolist())], options=options, constants=constants
+        )
+        self.grids[experiment.id] = grid
+        self.y[experiment.id] = res.y[:, 0, : grid.size, :].copy()
+        self.status[experiment.id] = res.status[:, 0].copy()
+        self.signatures[experiment.id] = sig
+        self.simulations += self.n
+        return True
+
+    # ------------------------------------------------------------------ ranking
+    def rank(self, problem: Problem) -> Ranking:
+        """Φ_PI and Φ_PI,ℓ of every sample on ``problem``'s measurements, from cached outputs."""
+        if problem.compiled.key != self.model_key:
+            raise ValueError("the cache belongs to another model")
+        n = self.n
+        maxout = max((len(e.t_out) for e in problem.fit_experiments), default=1)
+        y = np.full((n, len(problem.fit_experiments), maxout, len(problem.output_names)), np.nan)
+        feasible = np.ones(n, dtype=bool)
+        interpolated = False
+        for e, exp in enumerate(problem.fit_experiments):
+            if exp.id not in self.grids or self.signatures.get(exp.id) != experiment_signature(exp):
+                raise KeyError(f"experiment {exp.id!r} is not (or no longer) in the screening cache")
+            grid, ye = self.grids[exp.id], self.y[exp.id]
+            t = np.asarray(exp.t_out)
+            idx = np.searchsorted(grid, t)
+            exact = (idx < grid.size) & (grid[np.minimum(idx, grid.size - 1)] == t)
+            y[:, e, exact.nonzero()[0], :] = ye[:, idx[exact], :]
+            if not exact.all():
+                interpolated = True
+                for k in (~exact).nonzero()[0]:
+                    for j in range(ye.shape[2]):
+                        y[:, e, k, j] = [np.interp(t[k], grid, ye[i, :, j]) for i in range(n)]
+            feasible &= self.status[exp.id] == 0
+        phi, phi_out = problem.objectives_from(y)
+        phi = np.where(feasible & np.isfinite(phi), phi, np.inf)
+        phi_out = np.where(feasible[:, None] & np.isfinite(phi_out), phi_out, np.inf)
+        return Ranking(phi=phi, phi_out=phi_out, feasible=feasible & np.isfinite(phi), interpolated=interpolated)
+
+    # ------------------------------------------------------------------ persistence
+    def to_bytes(self) -> bytes:
+        payload = {
+            "version": 1,
+            "model_key": self.model_key,
+            "samples": self.samples,
+            "seed": self.seed,
+            "grids": self.grids,
+            "y": self.y,
+            "status": self.status,
+            "signatures": self.signatures,
+            "simulations": self.simulations,
+        }
+        return pickle.dumps(payload, protocol=pickle.HIGHEST_PROTOCOL)
+
+    @classmethod
+    def from_bytes(cls, data: bytes) -> ScreeningCache:
+        # only our own store writes these blobs; they never come from clients
+        payload = pickle.loads(data)  # noqa: S301
+        if payload.get("version") != 1:
+            raise ValueError("unsupported screening cache version")
+        return cls(
+            model_key=payload["model_key"],
+            samples=payload["samples"],
+            seed=payload["seed"],
+            grids=payload["grids"],
+            y=payload["y"],
+            status=payload["status"],
+            signatures=payload["signatures"],
+            simulations=payload["simulations"],
+        )
+
+
+def screen(
+    problem: Problem,
+    n_sim: int,
+    rng: np.random.Generator,
+    *,
+    lower: np.ndarray | None = None,
+    upper: np.ndarray | None = None,
+    extra_experiments: Sequence[Experiment] = (),
+) -> tuple[ScreeningCache, Ranking]:
+    """LHS of ``n_sim`` samples in log10 space over the box, simulated and ranked (Stage 1)."""
+    lo = problem.prior_lower if lower is None else lower
+    hi = problem.prior_upper if upper is None else upper
+    samples = latin_hypercube_log10(n_sim, lo, hi, rng)
+    model = compile_model(problem.compiled)
+    cache = ScreeningCache.build(
+        model,
+        list(problem.fit_experiments) + list(extra_experiments),
+        samples,
+        constants=dict(problem.model.constants),
+        options=problem.options,
+    )
+    problem.counter.state_sims += n_sim
+    return cache, cache.rank(problem)
+
+
+def tighten(
+    samples: np.ndarray,
+    ranking: Ranking,
+    *,
+    mode: str,
+    n_best: int,
+    m_id: np.ndarray | None,
+    prior_lower: np.ndarray,
+    prior_upper: np.ndarray,
+    output_names: Sequence[str],
+    margin: float = 0.0,
+    min_log10_width: float = 0.0,
+) -> TightenedBox:
+    """Joint (eq 9, ``mode="joint"``) or identifiability-guided (eq 10, ``mode="ig"``) tightening."""
+    if mode == "joint":
+        elites = joint_elites(ranking.phi, n_best, ranking.feasible)
+        return joint_tightening(
+            samples, elites, prior_lower, prior_upper, margin=margin, min_log10_width=min_log10_width
+        )
+    if mode == "ig":
+        if m_id is None:
+            raise ValueError("IG tightening needs M_id")
+        per_output = output_elites(ranking.phi_out, n_best, ranking.feasible)
+        return ig_tightening(
+            samples,
+            per_output,
+            m_id,
+            prior_lower,
+            prior_upper,
+            output_names=list(output_names),
+            margin=margin,
+            min_log10_width=min_log10_width,
+        )
+    raise ValueError(f"mode must be 'joint' or 'ig', not {mode!r}")

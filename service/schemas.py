@@ -1,0 +1,378 @@
+"""Request and response bodies (pydantic), one family per resource.
+
+Inputs forbid unknown fields and non-finite numbers (``NaN``/``Infinity`` literals, overflowing
+``1e999``); errors then name the field, e.g. ``measurements[3].sigma``.
+"""
+
+from __future__ import annotations
+
+from datetime import datetime
+from typing import Annotated, Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, StringConstraints
+
+__all__ = [
+    "ApiKeyCreate", "ApiKeyPublic", "ErrorDetail", "ErrorResponse", "EstimatePublic", "ExperimentCreate",
+    "ExperimentPublic", "ExperimentUpdate", "ExperimentsPublic", "HealthPublic", "InputsHistoryPublic",
+    "InputsUpdate", "InputsVersionPublic", "JobPublic", "MeasurementIn", "MeasurementPublic", "MeasurementsAccepted",
+    "MeasurementsCreate", "MeasurementsPublic", "ModelPublic", "ModelVersionPublic", "ModelVersionsPublic",
+    "NoiseIn", "ParameterEstimate", "PredictPublic", "PredictRequest", "ReadyPublic", "StudyConfigIn", "StudyPublic",
+    "VersionError",
+]
+
+FiniteFloat = Annotated[float, Field(allow_inf_nan=False)]
+PositiveFloat = Annotated[float, Field(gt=0, allow_inf_nan=False)]
+Name = Annotated[str, StringConstraints(pattern=r"^[A-Za-z][A-Za-z0-9_]{0,63}$")]
+ExperimentId = Annotated[str, StringConstraints(pattern=r"^[A-Za-z0-9][A-Za-z0-9_.\-]{0,63}$")]
+Piece = Annotated[list[FiniteFloat], Field(min_length=3, max_length=3, description="[t_start, t_end, value]")]
+Inputs = Annotated[dict[Name, Annotated[list[Piece], Field(max_length=500)]], Field(max_length=10)]
+Role = Literal["fit", "validate"]
+
+
+class _In(BaseModel):
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
+
+
+class _Out(BaseModel):
+    model_config = ConfigDict(from_attributes=True)
+
+
+# ---------------------------------------------------------------------------------------- errors
+class ErrorDetail(BaseModel):
+    type: str
+    message: str
+    field: str | None = None
+    details: list[dict[str, Any]] | None = None
+
+
+class ErrorResponse(BaseModel):
+    error: ErrorDetail
+
+
+# ----------------------------------------------------------------------------------- experiments
+_EXP_EXAMPLE = {
+    "id": "AV2",
+    "role": "fit",
+    "initial_state": {"c_S": 20.0, "c_X": 2.0, "c_P": 0.0, "V": 1.0},
+    "inputs": {"u_S": [[18.0, 96.0, 0.001]]},
+    "constants": {"c_S_in": 200.0},
+    "t_end": 96.0,
+}
+
+
+class ExperimentCreate(_In):
+    """A cultivation: initial state (states or concentrations plus ``V``), piecewise-constant inputs
+    ``[[t_start, t_end, value], …]`` (0 outside the pieces), constants and the planned ``t_end`` (h)."""
+
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False, json_schema_extra={"examples": [_EXP_EXAMPLE]})
+
+    id: ExperimentId
+    role: Role = "fit"
+    initial_state: Annotated[dict[Name, FiniteFloat], Field(max_length=50)]
+    inputs: Inputs = Field(default_factory=dict)
+    constants: Annotated[dict[Name, FiniteFloat], Field(max_length=50)] = Field(default_factory=dict)
+    t0: FiniteFloat = 0.0
+    t_end: FiniteFloat
+    t_out: Annotated[list[FiniteFloat], Field(max_length=20_000)] = Field(
+        default_factory=list, description="planned sampling times (optional)")
+    description: Annotated[str, Field(max_length=2000)] = ""
+
+
+class ExperimentUpdate(_In):
+    """Full replacement. Once measured, ``initial_state``, ``constants`` and ``t0`` are fixed and inputs
+    before the latest measurement time cannot change."""
+
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False, json_schema_extra={
+        "examples": [{k: v for k, v in _EXP_EXAMPLE.items() if k != "id"} | {"t_end": 120.0}]})
+
+    id: ExperimentId | None = None
+    role: Role = "fit"
+    initial_state: Annotated[dict[Name, FiniteFloat], Field(max_length=50)]
+    inputs: Inputs = Field(default_factory=dict)
+    constants: Annotated[dict[Name, FiniteFloat], Field(max_length=50)] = Field(default_factory=dict)
+    t0: FiniteFloat = 0.0
+    t_end: FiniteFloat
+    t_out: Annotated[list[FiniteFloat], Field(max_length=20_000)] = Field(default_factory=list)
+    description: Annotated[str, Field(max_length=2000)] = ""
+
+
+class InputsUpdate(_In):
+    """New inputs for the names given (others stay as they are); the past is immutable."""
+
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False, json_schema_extra={
+        "examples": [{"inputs": {"u_S": [[18.0, 40.0, 0.001], [40.0, 96.0, 0.004]]}, "t_end": 96.0}]})
+
+    inputs: Inputs
+    t_end: FiniteFloat | None = None
+
+
+class ExperimentPublic(_Out):
+    model_config = ConfigDict(from_attributes=True, json_schema_extra={"examples": [
+        _EXP_EXAMPLE | {"t0": 0.0, "t_out": [], "description": "", "n_measurements": 12, "t_latest": 9.0,
+                        "inputs_version": 1, "created_at": "2024-06-01T08:00:00Z", "updated_at": "2024-06-01T08:00:00Z"}]})
+
+    id: str
+    role: Role
+    initial_state: dict[str, float]
+    inputs: dict[str, list[list[float]]]
+    constants: dict[str, float]
+    t0: float
+    t_end: float
+    t_out: list[float]
+    description: str
+    n_measurements: int = Field(description="stored measurements")
+    t_latest: float | None = Field(description="latest measurement time; inputs before it are immutable")
+    inputs_version: int
+    created_at: datetime
+    updated_at: datetime
+
+
+class ExperimentsPublic(BaseModel):
+    data: list[ExperimentPublic]
+    count: int
+
+
+class InputsVersionPublic(_Out):
+    seq: int
+    inputs: dict[str, list[list[float]]]
+    t_locked: float | None
+    revision: int
+    created_at: datetime
+
+
+class InputsHistoryPublic(BaseModel):
+    experiment_id: str
+    current: dict[str, list[list[float]]]
+    history: list[InputsVersionPublic]
+
+
+# ---------------------------------------------------------------------------------- measurements
+class MeasurementIn(_In):
+    t: FiniteFloat = Field(description="time (h), ≥ the experiment's t0")
+    output: Annotated[str, Field(min_length=1, max_length=64)]
+    value: FiniteFloat
+    sigma: PositiveFloat | None = Field(None, description="standard deviation; default from the noise model")
+
+
+class MeasurementsCreate(_In):
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False, json_schema_extra={"examples": [
+        {"measurements": [{"t": 3.0, "output": "c_S", "value": 25.58}, {"t": 3.0, "output": "c_X", "value": 3.59},
+                          {"t": 3.0, "output": "c_P", "value": 0.02, "sigma": 0.25}]}]})
+
+    measurements: Annotated[list[MeasurementIn], Field(min_length=1)]
+
+
+class MeasurementsAccepted(BaseModel):
+    model_config = ConfigDict(json_schema_extra={"examples": [{"revision": 7, "accepted": 3, "duplicates": 0}]})
+
+    revision: int = Field(description="the study's data revision after this request")
+    accepted: int
+    duplicates: int
+
+
+class MeasurementPublic(_Out):
+    t: float
+    output: str
+    value: float
+    sigma: float | None
+    revision: int
+
+
+class MeasurementsPublic(BaseModel):
+    model_config = ConfigDict(json_schema_extra={"examples": [{"experiment_id": "AV1", "count": 1, "data": [
+        {"t": 3.0, "output": "c_S", "value": 25.58, "sigma": None, "revision": 1}]}]})
+
+    experiment_id: str
+    data: list[MeasurementPublic]
+    count: int
+
+
+# -------------------------------------------------------------------------------------- estimate
+class ParameterEstimate(BaseModel):
+    model_config = ConfigDict(extra="allow")
+
+    value: float | None = None
+    ci95: list[float | None] | None = None
+    prior_bounds: list[float | None] | None = None
+    tightened_bounds: list[float | None] | None = None
+    identifiable_from: list[str] | None = None
+
+
+class JobPublic(_Out):
+    id: int
+    status: str
+    requested_revision: int
+    started_revision: int | None
+    attempts: int
+    error: str | None
+
+
+class EstimatePublic(BaseModel):
+    """The compute body (``igbt_core.online.reidentify``) plus bookkeeping; non-finite numbers are null."""
+
+    model_config = ConfigDict(extra="allow", json_schema_extra={"examples": [{
+        "revision": 7, "data_revision": 7, "status": "ok", "model_version": 1, "stale": False,
+        "parameters": {"mu_maxX": {"value": 0.094, "ci95": [0.08, 0.11], "prior_bounds": [0.001, 1.0],
+                                   "tightened_bounds": [0.05, 0.2], "identifiable_from": ["c_S", "c_X"]}},
+        "objective": 41.2, "nrmse_total": 1.31, "nrmse": {"AV1": {"c_S": 0.4, "c_X": 0.5, "c_P": 0.41}},
+        "trajectories": {"AV1": {"t": [0.0, 1.0], "c_S": [27.0, 26.1], "c_S_lo": [26.5, 25.6], "c_S_hi": [27.5, 26.6]}},
+        "n_eval": {"screening": 500, "refinement": 120}, "timings": {"total_s": 2.1}, "seed": 0, "error": None,
+        "job": {"id": 3, "status": "done", "requested_revision": 7, "started_revision": 7, "attempts": 1,
+                "error": None},
+        "created_at": "2024-06-01T08:00:05Z"}]})
+
+    revision: int | None = Field(description="data revision this estimate reflects (null: none yet)")
+    data_revision: int = Field(description="the study's current data revision")
+    status: Literal["pending", "ok", "insufficient_data", "failed"]
+    model_version: int
+    stale: bool = Field(description="true when newer data exist than this estimate reflects")
+    parameters: dict[str, ParameterEstimate] = Field(default_factory=dict)
+    objective: float | None = None
+    nrmse_total: float | None = None
+    nrmse: dict[str, dict[str, float | None]] = Field(default_factory=dict)
+    trajectories: dict[str, dict[str, list[float | None]]] = Field(default_factory=dict)
+    n_eval: dict[str, Any] = Field(default_factory=dict)
+    timings: dict[str, Any] = Field(default_factory=dict)
+    seed: int | None = None
+    error: str | None = None
+    job: JobPublic | None = None
+    created_at: datetime | None = None
+
+
+class PredictRequest(_In):
+    """Hypothetical inputs (replacing the named inputs from now on; the past stays), optional new
+    ``t_end`` and output grid."""
+
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False, json_schema_extra={"examples": [
+        {"inputs": {"u_S": [[18.0, 50.0, 0.001], [50.0, 120.0, 0.003]]}, "t_end": 120.0}]})
+
+    inputs: Inputs = Field(default_factory=dict)
+    t_end: FiniteFloat | None = None
+    t_grid: Annotated[list[FiniteFloat], Field(max_length=5000)] | None = None
+
+
+class PredictPublic(BaseModel):
+    model_config = ConfigDict(extra="allow", json_schema_extra={"examples": [{
+        "experiment_id": "AV2", "estimate_revision": 7, "model_version": 1, "t_end": 120.0,
+        "trajectories": {"AV2": {"t": [0.0, 60.0, 120.0], "c_X": [2.0, 9.1, 14.2], "c_X_lo": [2.0, 8.7, 13.1],
+                                 "c_X_hi": [2.0, 9.5, 15.3]}}}]})
+
+    experiment_id: str
+    estimate_revision: int
+    model_version: int
+    t_end: float
+    trajectories: dict[str, dict[str, list[float | None]]]
+
+
+# ----------------------------------------------------------------------------------------- model
+class ModelPublic(BaseModel):
+    model_config = ConfigDict(json_schema_extra={"examples": [{
+        "version": 1, "content_hash": "3f2a9c0d1e2b3a4c", "parent_version": None, "note": "initial",
+        "created_at": "2024-06-01T08:00:00Z", "spec": {"name": "fedbatch", "states": ["…"], "parameters": ["…"]}}]})
+
+    version: int
+    content_hash: str
+    parent_version: int | None
+    note: str
+    created_at: datetime
+    spec: dict[str, Any]
+
+
+class VersionError(BaseModel):
+    revision: int
+    status: str
+    objective: float | None
+    nrmse_total: float | None
+
+
+class ModelVersionPublic(BaseModel):
+    version: int
+    content_hash: str
+    parent_version: int | None
+    note: str
+    created_at: datetime
+    current: bool
+    errors: list[VersionError] = Field(description="error history: one entry per estimated data revision")
+
+
+class ModelVersionsPublic(BaseModel):
+    model_config = ConfigDict(json_schema_extra={"examples": [{"count": 1, "data": [{
+        "version": 1, "content_hash": "3f2a9c0d1e2b3a4c", "parent_version": None, "note": "initial",
+        "created_at": "2024-06-01T08:00:00Z", "current": True,
+        "errors": [{"revision": 7, "status": "ok", "objective": 41.2, "nrmse_total": 1.31}]}]}]})
+
+    data: list[ModelVersionPublic]
+    count: int
+
+
+# ----------------------------------------------------------------------------------- study, keys
+class NoiseIn(_In):
+    a: dict[Name, Annotated[float, Field(ge=0, allow_inf_nan=False)]]
+    b: dict[Name, Annotated[float, Field(ge=0, allow_inf_nan=False)]]
+
+
+class StudyConfigIn(_In):
+    """How a study is configured (``create_study``): a built-in model name or a spec, the noise model
+    (default: Table II for c_S, c_X, c_P), prior bounds overrides and method settings."""
+
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False, json_schema_extra={"examples": [
+        {"model": "fedbatch", "bounds": {"mu_maxX": [0.01, 1.0]}, "n_sim": 500, "n_best": 10, "n_ref": 5,
+         "m_id": "computed", "seed": 0}]})
+
+    model: str | dict[str, Any] = "fedbatch"
+    noise: NoiseIn | None = None
+    bounds: dict[Name, Annotated[list[PositiveFloat], Field(min_length=2, max_length=2)]] | None = None
+    n_sim: Annotated[int, Field(ge=1)] = 500
+    n_best: Annotated[int, Field(ge=1)] = 10
+    n_ref: Annotated[int, Field(ge=1, le=1000)] = 5
+    m_id: Literal["computed", "table3"] | list[list[Literal[0, 1]]] = "computed"
+    seed: Annotated[int, Field(ge=0, le=2**63 - 1)] = 0
+
+
+class StudyPublic(BaseModel):
+    model_config = ConfigDict(json_schema_extra={"examples": [{
+        "id": "st_5f1c2a9e0b7d", "name": "fermenter-3", "revision": 7, "model_version": 1,
+        "created_at": "2024-06-01T08:00:00Z", "role": "write", "config": {"n_sim": 500, "n_best": 10}}]})
+
+    id: str
+    name: str
+    revision: int
+    model_version: int
+    created_at: datetime
+    role: str = Field(description="the role of the key making this request")
+    config: dict[str, Any]
+
+
+class ApiKeyCreate(_In):
+    model_config = ConfigDict(extra="forbid", json_schema_extra={"examples": [{"role": "read", "label": "dashboard"}]})
+
+    role: Literal["read", "write", "admin"]
+    label: Annotated[str, Field(max_length=200)] = ""
+
+
+class ApiKeyPublic(BaseModel):
+    model_config = ConfigDict(json_schema_extra={"examples": [{
+        "id": "k_3fa9c01b2d4e", "study_id": "st_5f1c2a9e0b7d", "role": "read", "label": "dashboard",
+        "secret": "igbt_k_3fa9c01b2d4e_Wm9vYmFy…"}]})
+
+    id: str
+    study_id: str
+    role: str
+    label: str
+    secret: str = Field(description="shown once; only its SHA-256 is stored")
+
+
+# ---------------------------------------------------------------------------------------- health
+class HealthPublic(BaseModel):
+    model_config = ConfigDict(json_schema_extra={"examples": [{"status": "ok"}]})
+
+    status: str
+
+
+class ReadyPublic(BaseModel):
+    model_config = ConfigDict(json_schema_extra={"examples": [{"status": "ready", "database": "ok",
+                                                               "compute": "available"}]})
+
+    status: str
+    database: str
+    compute: str
