@@ -51,7 +51,7 @@ class Tracker:
         self.history.append((self.n_eval, self.best_phi))
 
 
-class _BudgetExhausted(Exception):
+class _BudgetExhaustedError(Exception):
     pass
 
 
@@ -108,7 +108,7 @@ def local_refine(
 
     def fun(x: np.ndarray) -> np.ndarray:
         if counts["f"] >= cap:
-            raise _BudgetExhausted
+            raise _BudgetExhaustedError
         counts["f"] += 1
         # trial points need only states; TRF asks for jac(x) only at accepted points
         res = problem.simulate(10.0**x)
@@ -144,13 +144,13 @@ def local_refine(
             x, status, phi = res.x, str(res.message), 2.0 * float(res.cost)
             if np.all(res.fun == _PENALTY):
                 phi = math.inf
-        except _BudgetExhausted:
+        except _BudgetExhaustedError:
             x, status, phi = _best_or(tracker, x0), "budget exhausted", tracker.best_phi
     elif solver == "gradient":
 
         def fg(x: np.ndarray) -> tuple[float, np.ndarray]:
             if counts["f"] >= cap:
-                raise _BudgetExhausted
+                raise _BudgetExhaustedError
             counts["f"] += 1
             counts["j"] += 1
             out = problem.gradient(x)
@@ -170,7 +170,7 @@ def local_refine(
                 options={"maxfun": cap, "ftol": tol * 1e-3, "gtol": tol},
             )
             x, status, phi = res.x, str(res.message), float(res.fun) if res.fun < 1e12 else math.inf
-        except _BudgetExhausted:
+        except _BudgetExhaustedError:
             x, status, phi = _best_or(tracker, x0), "budget exhausted", tracker.best_phi
     else:
         raise ValueError(f"solver must be 'least_squares' or 'gradient', not {solver!r}")

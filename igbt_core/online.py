@@ -1,0 +1,459 @@
+"""Online re-identification: re-rank cached screening samples, re-tighten, warm-started refit.
+
+One call of :func:`reidentify` turns the current experiments and measurements (plus the
+:class:`OnlineState` kept from the previous call) into an estimate: parameters with 95 %
+confidence intervals from the Fisher information, prior and tightened bounds, the outputs that
+identify each parameter, Φ, NRMSE per experiment and output, evaluation counts, timings and
+predicted trajectories with bands on a dense grid.
+
+What is reused between calls: the screening samples and their trajectories on each experiment's
+dense grid (new measurements are ranked by reading them off — no new simulation; only an
+experiment whose inputs, initial state or horizon changed is re-simulated), the identifiability
+matrix and the previous estimate (the first start of the warm multi-start).
+"""
+
+from __future__ import annotations
+
+import math
+import pickle
+import time
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+import numpy as np
+
+from .identifiability import structural_identifiability
+from .metrics import nrmse
+from .models.builtin import fedbatch, get_builtin
+from .models.spec import ModelSpec, SpecError
+from .noise import NoiseModel
+from .problem import Measurement, Problem
+from .refinement import Tracker, lhs_starts, local_refine
+from .screening import ScreeningCache, tighten
+from .simulate.batch import compile_model, prepare, simulate
+from .simulate.experiment import Experiment
+from .tightening import TightenedBox
+
+__all__ = [
+    "StudyConfig",
+    "Measurement",
+    "OnlineState",
+    "reidentify",
+    "predict",
+    "uncertainty",
+    "dense_grid",
+]
+
+GRID_POINTS = 121  # dense grid per experiment (screening cache and predicted trajectories)
+_Z95 = 1.959963984540054
+
+
+@dataclass(frozen=True)
+class StudyConfig:
+    """How a study is identified: model, noise model, budgets and the M_id source."""
+
+    model: ModelSpec
+    noise: NoiseModel
+    n_sim: int = 500
+    n_best: int = 10
+    n_ref: int = 5
+    m_id: str | list[list[int]] = "computed"  # "computed" | "table3" | explicit (outputs × params)
+    seed: int = 0
+    max_nfev: int = 100
+
+    def __post_init__(self) -> None:
+        if not 10 <= self.n_sim <= 20_000:
+            raise ValueError("n_sim: must be between 10 and 20000")
+        if not 1 <= self.n_best <= self.n_sim:
+            raise ValueError("n_best: must be between 1 and n_sim")
+        if not 1 <= self.n_ref <= 50:
+            raise ValueError("n_ref: must be between 1 and 50")
+        if not 5 <= self.max_nfev <= 2000:
+            raise ValueError("max_nfev: must be between 5 and 2000")
+        missing = [o for o in self.model.output_names if o not in self.noise.outputs]
+        if missing:
+            raise ValueError(f"noise: no noise model for output {missing[0]!r}")
+        if isinstance(self.m_id, str):
+            if self.m_id not in ("computed", "table3"):
+                raise ValueError("m_id: must be 'computed', 'table3' or a 0/1 matrix")
+            if self.m_id == "table3" and self.model.parameter_names != fedbatch().parameter_names:
+                raise ValueError("m_id: 'table3' applies to the case-study parameters only")
+        else:
+            m = np.asarray(self.m_id)
+            if (
+                m.shape != (len(self.model.output_names), len(self.model.parameter_names))
+                or not np.isin(m, (0, 1)).all()
+            ):
+                raise ValueError("m_id: must be a 0/1 matrix of shape (outputs, parameters)")
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "model": self.model.to_json(),
+            "noise": self.noise.to_dict(),
+            "n_sim": self.n_sim,
+            "n_best": self.n_best,
+            "n_ref": self.n_ref,
+            "m_id": self.m_id,
+            "seed": self.seed,
+            "max_nfev": self.max_nfev,
+        }
+
+    @classmethod
+    def from_json(cls, data: Mapping[str, Any]) -> StudyConfig:
+        """Build from JSON; ``model`` may be a built-in name or a spec object. Errors name the field."""
+        if not isinstance(data, Mapping):
+            raise ValueError("config: must be an object")
+        unknown = set(data) - {"model", "noise", "n_sim", "n_best", "n_ref", "m_id", "seed", "max_nfev", "bounds"}
+        if unknown:
+            raise ValueError(f"{sorted(unknown)[0]}: unknown field")
+        raw_model = data.get("model", "fedbatch")
+        model = get_builtin(raw_model) if isinstance(raw_model, str) else ModelSpec.from_json(raw_model)
+        if "bounds" in data:
+            bounds = data["bounds"]
+            if not isinstance(bounds, Mapping):
+                raise SpecError("must be an object {parameter: [lower, upper]}", field="bounds")
+            model = model.with_bounds({k: (float(v[0]), float(v[1])) for k, v in bounds.items()}).validate()
+        noise = NoiseModel.from_dict(data["noise"]) if "noise" in data else NoiseModel.case_study()
+        kwargs = {k: data[k] for k in ("n_sim", "n_best", "n_ref", "m_id", "seed", "max_nfev") if k in data}
+        for k in ("n_sim", "n_best", "n_ref", "seed", "max_nfev"):
+            if k in kwargs and (not isinstance(kwargs[k], int) or isinstance(kwargs[k], bool)):
+                raise ValueError(f"{k}: must be an integer")
+        return cls(model=model, noise=noise, **kwargs)
+
+    @classmethod
+    def default(cls) -> StudyConfig:
+        """The built-in candidate model with the case study's prior bounds and noise model."""
+        return cls(model=fedbatch(), noise=NoiseModel.case_study())
+
+    def with_model(self, model: ModelSpec) -> StudyConfig:
+        m_id = self.m_id if isinstance(self.m_id, str) and self.m_id == "computed" else "computed"
+        return replace(self, model=model, m_id=m_id)
+
+
+@dataclass
+class OnlineState:
+    """What is kept between re-identifications (persisted by the service)."""
+
+    model_key: str
+    cache: ScreeningCache | None = None
+    m_id: np.ndarray | None = None
+    m_id_assumption: str = ""
+    previous_x: np.ndarray | None = None  # log10 θ̂ of the last estimate
+    updates: int = 0
+    meta: dict[str, Any] = field(default_factory=dict)
+
+    def to_bytes(self) -> bytes:
+        payload = {
+            "version": 1,
+            "model_key": self.model_key,
+            "cache": self.cache.to_bytes() if self.cache is not None else None,
+            "m_id": self.m_id,
+            "m_id_assumption": self.m_id_assumption,
+            "previous_x": self.previous_x,
+            "updates": self.updates,
+            "meta": self.meta,
+        }
+        return pickle.dumps(payload, protocol=pickle.HIGHEST_PROTOCOL)
+
+    @classmethod
+    def from_bytes(cls, data: bytes) -> OnlineState:
+        # written only by our own store (never client input)
+        payload = pickle.loads(data)  # noqa: S301
+        if payload.get("version") != 1:
+            raise ValueError("unsupported online state version")
+        return cls(
+            model_key=payload["model_key"],
+            cache=ScreeningCache.from_bytes(payload["cache"]) if payload["cache"] is not None else None,
+            m_id=payload["m_id"],
+            m_id_assumption=payload["m_id_assumption"],
+            previous_x=payload["previous_x"],
+            updates=payload["updates"],
+            meta=payload["meta"],
+        )
+
+
+def dense_grid(experiment: Experiment, points: int = GRID_POINTS) -> np.ndarray:
+    """Prediction/screening grid on [t0, t_end] (plus planned output times)."""
+    grid = np.linspace(experiment.t0, experiment.t_end, points)
+    return np.union1d(grid, np.asarray(experiment.t_out, dtype=float))
+
+
+def _m_id(config: StudyConfig) -> tuple[np.ndarray, str]:
+    if isinstance(config.m_id, str):
+        if config.m_id == "table3":
+            from .casestudy import case_study
+
+            return case_study().m_id_table3.astype(np.int8), "paper's Table III (supplied)"
+        result = structural_identifiability(config.model.to_symbolic(), rng=np.random.default_rng(0))
+        return result.m_id.astype(np.int8), result.assumption
+    return np.asarray(config.m_id, dtype=np.int8), "supplied by the user"
+
+
+def uncertainty(problem: Problem, x: np.ndarray) -> tuple[np.ndarray | None, np.ndarray | None]:
+    """Covariance of log10 θ̂ from the Fisher information JᵀJ (σ known) and the Jacobian."""
+    out = problem.residuals_and_jacobian(x)
+    if out is None:
+        return None, None
+    _, J = out
+    fim = J.T @ J
+    cov = np.linalg.pinv(fim, rcond=1e-12, hermitian=True)
+    return cov, J
+
+
+def _bands(
+    compiled: Any,
+    x: np.ndarray,
+    cov: np.ndarray | None,
+    experiments: Sequence[Experiment],
+    constants: Mapping[str, float],
+) -> dict[str, dict[str, list[float]]]:
+    """Predicted outputs on dense grids with 95 % confidence bands (delta method in log10 θ)."""
+    grids = [dense_grid(e) for e in experiments]
+    exps = [e.with_t_out(g.tolist()) for e, g in zip(experiments, grids, strict=True)]
+    res = simulate(compiled, 10.0**x, prepare(compiled, exps, constants), sensitivities=cov is not None)
+    out: dict[str, dict[str, list[float]]] = {}
+    G = res.dy_log10()[0] if cov is not None else None
+    for e, exp in enumerate(exps):
+        n = int(res.nout[e])
+        traj: dict[str, list[float]] = {"t": grids[e].tolist()}
+        for j, name in enumerate(res.output_names):
+            y = res.y[0, e, :n, j]
+            if G is not None and cov is not None:
+                g = G[e, :n, j, :]
+                sd = np.sqrt(np.maximum(np.einsum("ti,ij,tj->t", g, cov, g), 0.0))
+            else:
+                sd = np.full(n, np.nan)
+            traj[name] = _finite_list(y)
+            traj[name + "_lo"] = _finite_list(y - _Z95 * sd)
+            traj[name + "_hi"] = _finite_list(y + _Z95 * sd)
+        out[exp.id] = traj
+    return out
+
+
+def _finite_list(a: np.ndarray) -> list[float | None]:  # type: ignore[misc]
+    return [float(v) if math.isfinite(v) else None for v in np.asarray(a, dtype=float)]
+
+
+def _nrmse(
+    compiled: Any,
+    x: np.ndarray,
+    experiments: Sequence[Experiment],
+    measurements: Sequence[Measurement],
+    constants: Mapping[str, float],
+) -> dict[str, dict[str, float | None]]:
+    """NRMSE (eq 23) per experiment and output on the measured points."""
+    by: dict[str, list[Measurement]] = {}
+    for m in measurements:
+        by.setdefault(m.experiment_id, []).append(m)
+    exps = [e.with_t_out(sorted({m.t for m in by[e.id]})) for e in experiments if e.id in by]
+    if not exps:
+        return {}
+    res = simulate(compiled, 10.0**x, prepare(compiled, exps, constants))
+    table: dict[str, dict[str, float | None]] = {}
+    for e, exp in enumerate(exps):
+        times = list(exp.t_out)
+        table[exp.id] = {}
+        for j, name in enumerate(res.output_names):
+            ms = [m for m in by[exp.id] if m.output == name]
+            if not ms:
+                continue
+            idx = [times.index(m.t) for m in ms]
+            v = nrmse(res.y[0, e, idx, j], np.array([m.value for m in ms]))
+            table[exp.id][name] = float(v) if math.isfinite(v) else None
+    return table
+
+
+def reidentify(
+    config: StudyConfig,
+    experiments: Sequence[Experiment],
+    measurements: Sequence[Measurement],
+    state: OnlineState | None,
+) -> tuple[dict[str, Any], OnlineState]:
+    """One online update: returns the estimate body (JSON-able) and the new state."""
+    t_start = time.perf_counter()
+    timings: dict[str, float] = {}
+    spec = config.model
+    compiled = compile_model(spec)
+    if state is None or state.model_key != compiled.key:
+        state = OnlineState(model_key=compiled.key)
+    if state.m_id is None:
+        t0 = time.perf_counter()
+        state.m_id, state.m_id_assumption = _m_id(config)
+        timings["identifiability_s"] = time.perf_counter() - t0
+    fit_ids = {e.id for e in experiments if e.role == "fit"}
+    fit_meas = [m for m in measurements if m.experiment_id in fit_ids]
+    rng = np.random.default_rng([config.seed, state.updates])
+    prior_lo, prior_hi = np.array(spec.lower_bounds), np.array(spec.upper_bounds)
+    if not fit_meas:
+        body = {
+            "status": "insufficient_data",
+            "message": "no measurements on any fit experiment yet",
+            "parameters": {
+                n: {
+                    "value": None,
+                    "ci95": None,
+                    "prior_bounds": [float(lo), float(hi)],
+                    "tightened_bounds": None,
+                    "identifiable_from": [],
+                }
+                for n, lo, hi in zip(spec.parameter_names, prior_lo, prior_hi, strict=True)
+            },
+            "objective": None,
+            "nrmse_total": None,
+            "nrmse": {},
+            "trajectories": {},
+            "n_eval": {"screening": 0, "refinement": 0},
+            "timings": timings,
+            "seed": config.seed,
+        }
+        return body, state
+
+    problem = Problem(spec, [e for e in experiments if e.id in fit_ids], fit_meas, config.noise)
+
+    # ---- Stage 1: screening cache (simulate only what is new or changed), re-rank, IG tightening
+    t0 = time.perf_counter()
+    new_sims = 0
+    if state.cache is None:
+        from .sampling import latin_hypercube_log10
+
+        samples = latin_hypercube_log10(config.n_sim, prior_lo, prior_hi, np.random.default_rng(config.seed))
+        state.cache = ScreeningCache(model_key=compiled.key, samples=samples, seed=config.seed)
+    before = state.cache.simulations
+    for exp in problem.fit_experiments:
+        original = next(e for e in experiments if e.id == exp.id)
+        state.cache.update_experiment(
+            compiled, original.with_t_out(dense_grid(original).tolist()), constants=dict(spec.constants)
+        )
+    new_sims = (state.cache.simulations - before) // max(state.cache.n, 1)
+    ranking = state.cache.rank(problem)
+    timings["screening_s"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    n_best = min(config.n_best, max(int(ranking.feasible.sum()), 1))
+    box: TightenedBox = tighten(
+        state.cache.samples,
+        ranking,
+        mode="ig",
+        n_best=n_best,
+        m_id=state.m_id,
+        prior_lower=prior_lo,
+        prior_upper=prior_hi,
+        output_names=spec.output_names,
+        min_log10_width=0.05,
+    )
+    timings["tightening_s"] = time.perf_counter() - t0
+
+    # ---- Stage 2: warm-started multi-start in the tightened box (widened to hold the last estimate)
+    t0 = time.perf_counter()
+    lo, hi = np.log10(box.lower), np.log10(box.upper)
+    starts = []
+    if state.previous_x is not None and state.previous_x.shape == lo.shape:
+        prev = np.clip(state.previous_x, np.log10(prior_lo), np.log10(prior_hi))
+        lo, hi = np.minimum(lo, prev), np.maximum(hi, prev)
+        starts.append(prev)
+    if ranking.feasible.any():
+        starts.append(np.log10(state.cache.samples[int(np.argmin(ranking.phi))]))
+    n_lhs = max(config.n_ref - len(starts), 1 if not starts else 0)
+    if n_lhs:
+        starts.extend(lhs_starts(n_lhs, lo, hi, rng))
+    tracker = Tracker()
+    runs = [local_refine(problem, s, lo, hi, tracker, max_nfev=config.max_nfev) for s in starts[: max(config.n_ref, 1)]]
+    best = min(runs, key=lambda r: r.phi)
+    x = best.x
+    timings["refinement_s"] = time.perf_counter() - t0
+
+    # ---- uncertainty, trajectories, metrics
+    t0 = time.perf_counter()
+    cov, _ = uncertainty(problem, x) if math.isfinite(best.phi) else (None, None)
+    trajectories = _bands(compiled, x, cov, experiments, spec.constants)
+    table = _nrmse(compiled, x, experiments, measurements, spec.constants)
+    timings["uncertainty_s"] = time.perf_counter() - t0
+    total = sum(v for row in table.values() for v in row.values() if v is not None)
+
+    params: dict[str, Any] = {}
+    for j, name in enumerate(spec.parameter_names):
+        ci, clipped, sd = None, False, None
+        if cov is not None and cov[j, j] >= 0:
+            sd = math.sqrt(cov[j, j])
+            lo_ci, hi_ci = x[j] - _Z95 * sd, x[j] + _Z95 * sd
+            # beyond the prior box the linearisation says nothing useful: report the prior edge
+            clipped = bool(lo_ci < math.log10(prior_lo[j]) or hi_ci > math.log10(prior_hi[j]))
+            lo_ci = max(lo_ci, math.log10(prior_lo[j]))
+            hi_ci = min(hi_ci, math.log10(prior_hi[j]))
+            ci = [float(10**lo_ci), float(10**hi_ci)]
+        params[name] = {
+            "value": float(10 ** x[j]),
+            "ci95": ci,
+            "ci95_clipped_to_prior": clipped,
+            "practically_identifiable": bool(sd is not None and sd < 0.2),  # 95 % CI within a factor ≈ 2.5
+            "log10_sd": sd,
+            "prior_bounds": [float(prior_lo[j]), float(prior_hi[j])],
+            "tightened_bounds": [float(box.lower[j]), float(box.upper[j])],
+            "identifiable_from": [str(c) for c in box.contributors[j]],
+        }
+    state.previous_x = np.asarray(x)
+    state.updates += 1
+    timings["total_s"] = time.perf_counter() - t_start
+    n_data = len(fit_meas)
+    body = {
+        "status": "ok" if n_data >= len(spec.parameter_names) else "insufficient_data",
+        "parameters": params,
+        "objective": float(best.phi),
+        "n_measurements": n_data,
+        "degrees_of_freedom": n_data - len(spec.parameter_names),
+        "nrmse_total": float(total),
+        "nrmse": table,
+        "trajectories": trajectories,
+        "covariance_log10": cov.tolist() if cov is not None else None,
+        "m_id": {
+            "matrix": state.m_id.tolist(),
+            "outputs": list(spec.output_names),
+            "parameters": list(spec.parameter_names),
+            "assumption": state.m_id_assumption,
+        },
+        "n_eval": {
+            "screening_new_simulations": int(new_sims),
+            "screening_cached_samples": int(state.cache.n),
+            "refinement": int(tracker.n_eval),
+            "state_simulations": int(problem.counter.state_sims),
+            "sensitivity_simulations": int(problem.counter.sensitivity_sims),
+        },
+        "starts": len(runs),
+        "timings": timings,
+        "seed": config.seed,
+        "screening_interpolated": bool(ranking.interpolated),
+    }
+    return body, state
+
+
+def predict(
+    config: StudyConfig, estimate: Mapping[str, Any], experiment: Experiment, t_grid: Sequence[float] | None = None
+) -> dict[str, list[float | None]]:
+    """Predicted trajectories with 95 % bands for one (hypothetical) experiment at the estimate."""
+    spec = config.model
+    compiled = compile_model(spec)
+    params = estimate.get("parameters") or {}
+    values = [params.get(n, {}).get("value") for n in spec.parameter_names]
+    if any(v is None for v in values):
+        raise ValueError("estimate: no parameter values yet")
+    x = np.log10(np.array(values, dtype=float))
+    cov_raw = estimate.get("covariance_log10")
+    cov = np.asarray(cov_raw, dtype=float) if cov_raw is not None else None
+    exp = experiment.with_t_out(list(t_grid)) if t_grid is not None else experiment
+    if t_grid is not None:
+        res = simulate(compiled, 10.0**x, prepare(compiled, [exp], spec.constants), sensitivities=cov is not None)
+        n = int(res.nout[0])
+        out: dict[str, list[float | None]] = {"t": [float(t) for t in exp.t_out]}
+        G = res.dy_log10()[0] if cov is not None else None
+        for j, name in enumerate(res.output_names):
+            y = res.y[0, 0, :n, j]
+            sd = (
+                np.sqrt(np.maximum(np.einsum("ti,ij,tj->t", G[0, :n, j, :], cov, G[0, :n, j, :]), 0.0))
+                if G is not None and cov is not None
+                else np.full(n, np.nan)
+            )
+            out[name] = _finite_list(y)
+            out[name + "_lo"] = _finite_list(y - _Z95 * sd)
+            out[name + "_hi"] = _finite_list(y + _Z95 * sd)
+        return out
+    return _bands(compiled, x, cov, [exp], spec.constants)[exp.id]

@@ -1,0 +1,203 @@
+"""The job queue, stored in the database.
+
+A job asks "re-identify study S". At most one job per study is *queued* (a partial unique index);
+new data update the queued job's ``requested_revision`` instead of adding another (coalescing), and
+a job reads the newest revision when it starts. A study never has two *running* jobs. Claims
+carry a random token (fencing): a worker whose claim was taken away cannot complete the job.
+Running jobs heartbeat; a claim without heartbeat for ``stale_seconds`` is re-queued (or fails
+after ``max_attempts``).
+
+States: queued → running → done | failed | superseded (a newer queued job covers it).
+"""
+
+from __future__ import annotations
+
+import secrets
+from dataclasses import dataclass
+from datetime import datetime, timedelta
+
+from sqlalchemy import and_, exists, select, text, update
+from sqlalchemy.orm import Session, aliased
+
+from .models import Job, Study, utcnow
+
+__all__ = ["ClaimedJob", "claim", "complete", "enqueue", "fail", "heartbeat", "release", "requeue_stale", "set_started_revision"]
+
+
+@dataclass(frozen=True)
+class ClaimedJob:
+    pk: int
+    study_id: str
+    token: str
+    attempts: int
+    requested_revision: int
+
+
+def enqueue(session: Session, study_id: str, revision: int) -> int:
+    """Ask for a re-identification of ``study_id`` at ``revision`` (coalesced); returns the job pk.
+
+    Call inside the transaction that holds the study lock (see ``store.lock_study``).
+    """
+    job = session.scalars(
+        select(Job).where(Job.study_id == study_id, Job.status == "queued").with_for_update()
+    ).first()
+    if job is not None:
+        job.requested_revision = max(job.requested_revision, revision)
+        session.flush()
+        return job.pk
+    job = Job(study_id=study_id, kind="reidentify", status="queued", requested_revision=revision, attempts=0,
+              available_at=utcnow())
+    session.add(job)
+    session.flush()
+    return job.pk
+
+
+def _claimable(now: datetime):  # type: ignore[no-untyped-def]
+    running = aliased(Job)
+    return (
+        select(Job.pk)
+        .where(Job.status == "queued", Job.available_at <= now,
+               ~exists().where(and_(running.study_id == Job.study_id, running.status == "running")))
+        .order_by(Job.available_at, Job.pk)
+        .limit(1)
+    )
+
+
+def claim(session: Session, worker_id: str, *, now: datetime | None = None) -> ClaimedJob | None:
+    """Claim the oldest available job of a study with no running job; ``None`` if there is none.
+
+    PostgreSQL: ``SELECT … FOR UPDATE SKIP LOCKED``; SQLite: one atomic ``UPDATE … WHERE
+    status='queued'`` inside the ``BEGIN IMMEDIATE`` transaction.
+    """
+    now = now or utcnow()
+    token = secrets.token_hex(16)
+    values = dict(status="running", claimed_by=worker_id[:128], claim_token=token, heartbeat_at=now,
+                  started_at=now, attempts=Job.attempts + 1, error=None)
+    if session.get_bind().dialect.name == "postgresql":
+        pk = session.scalar(_claimable(now).with_for_update(skip_locked=True, of=Job))
+        if pk is None:
+            return None
+        session.execute(update(Job).where(Job.pk == pk).values(**values))
+    else:
+        sub = _claimable(now).scalar_subquery()
+        pk = session.scalar(
+            update(Job).where(Job.pk == sub, Job.status == "queued").values(**values).returning(Job.pk)
+        )
+        if pk is None:
+            return None
+    row = session.execute(select(Job.study_id, Job.attempts, Job.requested_revision).where(Job.pk == pk)).one()
+    return ClaimedJob(pk=int(pk), study_id=row[0], token=token, attempts=int(row[1]), requested_revision=int(row[2]))
+
+
+def heartbeat(session: Session, job: ClaimedJob, *, now: datetime | None = None) -> bool:
+    """Extend the claim; ``False`` when it was lost (re-queued by someone else)."""
+    res = session.execute(
+        update(Job).where(Job.pk == job.pk, Job.claim_token == job.token, Job.status == "running")
+        .values(heartbeat_at=now or utcnow())
+    )
+    return bool(res.rowcount)  # type: ignore[attr-defined]
+
+
+def set_started_revision(session: Session, job: ClaimedJob, revision: int) -> None:
+    session.execute(update(Job).where(Job.pk == job.pk).values(started_revision=revision))
+
+
+def complete(session: Session, job: ClaimedJob, revision: int) -> bool:
+    """Mark done (fenced by the claim token). A queued job that asks for nothing newer than
+    ``revision`` is superseded. ``False``: the claim was lost — roll back the caller's writes."""
+    now = utcnow()
+    res = session.execute(
+        update(Job).where(Job.pk == job.pk, Job.claim_token == job.token, Job.status == "running")
+        .values(status="done", finished_at=now, started_revision=revision)
+    )
+    if not res.rowcount:  # type: ignore[attr-defined]
+        return False
+    session.execute(
+        update(Job).where(Job.study_id == job.study_id, Job.status == "queued", Job.requested_revision <= revision)
+        .values(status="superseded", finished_at=now)
+    )
+    return True
+
+
+def _queued_exists(session: Session, study_id: str, other_than: int) -> bool:
+    return session.scalar(
+        select(Job.pk).where(Job.study_id == study_id, Job.status == "queued", Job.pk != other_than).limit(1)
+    ) is not None
+
+
+def _retry_or_fail(session: Session, pk: int, study_id: str, attempts: int, error: str, *, max_attempts: int,
+                   backoff_seconds: float) -> str:
+    now = utcnow()
+    if attempts >= max_attempts:
+        status, values = "failed", {"finished_at": now}
+    elif _queued_exists(session, study_id, pk):
+        status, values = "superseded", {"finished_at": now}
+    else:
+        delay = backoff_seconds * 2 ** max(attempts - 1, 0)
+        status, values = "queued", {"available_at": now + timedelta(seconds=delay), "claimed_by": None,
+                                    "claim_token": None, "heartbeat_at": None}
+    session.execute(update(Job).where(Job.pk == pk).values(status=status, error=error[:4000], **values))
+    return status
+
+
+def fail(session: Session, job: ClaimedJob, error: str, *, max_attempts: int, backoff_seconds: float) -> str:
+    """A run failed: re-queue with exponential backoff, or ``failed`` after ``max_attempts``.
+    Returns the new status (``lost`` if the claim was no longer ours)."""
+    _lock_study(session, job.study_id)
+    owned = session.scalar(
+        select(Job.pk).where(Job.pk == job.pk, Job.claim_token == job.token, Job.status == "running").with_for_update()
+    )
+    if owned is None:
+        return "lost"
+    return _retry_or_fail(session, job.pk, job.study_id, job.attempts, error, max_attempts=max_attempts,
+                          backoff_seconds=backoff_seconds)
+
+
+def release(session: Session, job: ClaimedJob) -> str:
+    """Give a claim back without counting the attempt (worker shutting down)."""
+    _lock_study(session, job.study_id)
+    owned = session.scalar(
+        select(Job.pk).where(Job.pk == job.pk, Job.claim_token == job.token, Job.status == "running").with_for_update()
+    )
+    if owned is None:
+        return "lost"
+    if _queued_exists(session, job.study_id, job.pk):
+        session.execute(update(Job).where(Job.pk == job.pk).values(status="superseded", finished_at=utcnow()))
+        return "superseded"
+    session.execute(update(Job).where(Job.pk == job.pk).values(
+        status="queued", attempts=Job.attempts - 1, claimed_by=None, claim_token=None, heartbeat_at=None))
+    return "queued"
+
+
+def requeue_stale(session: Session, *, stale_seconds: float, max_attempts: int,
+                  now: datetime | None = None) -> list[tuple[int, str, str, int | None]]:
+    """Recover claims whose heartbeat is older than ``stale_seconds`` (a crashed worker).
+
+    Returns ``(job pk, study id, new status, revision)`` for each recovered job.
+    """
+    cutoff = (now or utcnow()) - timedelta(seconds=stale_seconds)
+    stale = (Job.status == "running", Job.heartbeat_at < cutoff)
+    out = []
+    for pk, study_id in session.execute(select(Job.pk, Job.study_id).where(*stale)).all():
+        _lock_study(session, study_id)  # lock order everywhere: study, then its jobs
+        row = session.execute(
+            select(Job.attempts, Job.started_revision, Job.requested_revision).where(Job.pk == pk, *stale)
+            .with_for_update()
+        ).first()
+        if row is None:
+            continue
+        attempts, started, requested = row
+        status = _retry_or_fail(session, pk, study_id, attempts, "worker lost (no heartbeat)",
+                                max_attempts=max_attempts, backoff_seconds=0.0)
+        out.append((int(pk), study_id, status, started if started is not None else requested))
+    return out
+
+
+def _lock_study(session: Session, study_id: str) -> None:
+    session.execute(select(Study.id).where(Study.id == study_id).with_for_update())
+
+
+def lock_timeout(session: Session, seconds: float) -> None:
+    """PostgreSQL: do not wait longer than ``seconds`` for a row lock in this transaction."""
+    if session.get_bind().dialect.name == "postgresql":
+        session.execute(text(f"SET LOCAL lock_timeout = '{int(seconds * 1000)}ms'"))

@@ -1,0 +1,286 @@
+"""Queries. Every function takes an open ``Session``; callers own the transaction."""
+
+from __future__ import annotations
+
+import hashlib
+import hmac
+import secrets
+from collections.abc import Iterable, Sequence
+from typing import Any
+
+from sqlalchemy import Row, func, select, update
+from sqlalchemy.orm import Session
+
+from .models import (
+    ApiKey,
+    Estimate,
+    Experiment,
+    ExperimentInputs,
+    IdempotencyRecord,
+    Job,
+    Measurement,
+    ModelVersion,
+    OnlineStateRow,
+    Study,
+    utcnow,
+)
+
+__all__ = [
+    "ROLES", "add_experiment", "add_inputs_version", "add_measurements", "bump_revision", "count_rows",
+    "create_key", "create_study", "estimates_by_version", "existing_measurement_keys", "experiment_stats",
+    "find_key", "get_experiment", "get_idempotency", "get_model_version", "get_online_state", "get_study",
+    "hash_secret", "inputs_history", "latest_estimate", "list_experiments", "list_measurements",
+    "list_model_versions", "lock_study", "put_estimate", "put_idempotency", "put_online_state", "queued_jobs",
+]
+
+ROLES = {"read": 0, "write": 1, "admin": 2}
+KEY_PREFIX = "igbt_"
+
+
+# ------------------------------------------------------------------------------ studies and keys
+def create_study(session: Session, name: str, config: dict[str, Any], spec: dict[str, Any], content_hash: str) -> Study:
+    study = Study(id="st_" + secrets.token_hex(6), name=name, config=config, revision=0, model_version=1)
+    session.add(study)
+    session.flush()
+    session.add(ModelVersion(study_id=study.id, version=1, spec=spec, content_hash=content_hash, note="initial"))
+    session.flush()
+    return study
+
+
+def get_study(session: Session, study_id: str) -> Study | None:
+    return session.get(Study, study_id)
+
+
+def get_study_by_name(session: Session, name: str) -> Study | None:
+    return session.scalars(select(Study).where(Study.name == name)).first()
+
+
+def lock_study(session: Session, study_id: str) -> Study:
+    """The study row, locked for this transaction (PostgreSQL ``FOR UPDATE``; SQLite holds the
+    database write lock from ``BEGIN IMMEDIATE``). Serialises all writes of one study."""
+    study = session.scalars(
+        select(Study).where(Study.id == study_id).with_for_update().execution_options(populate_existing=True)
+    ).one()
+    return study
+
+
+def bump_revision(session: Session, study: Study) -> int:
+    study.revision += 1
+    session.flush()
+    return study.revision
+
+
+def hash_secret(secret: str) -> str:
+    return hashlib.sha256(secret.encode()).hexdigest()
+
+
+def create_key(session: Session, study_id: str, role: str, label: str = "") -> tuple[ApiKey, str]:
+    """A new key; returns the row and the secret ``igbt_<id>_<random>`` (only its hash is stored)."""
+    if role not in ROLES:
+        raise ValueError(f"role must be one of {sorted(ROLES)}")
+    key_id = "k_" + secrets.token_hex(6)
+    secret = f"{KEY_PREFIX}{key_id}_{secrets.token_urlsafe(32)}"
+    key = ApiKey(id=key_id, study_id=study_id, role=role, secret_sha256=hash_secret(secret), label=label)
+    session.add(key)
+    session.flush()
+    return key, secret
+
+
+def find_key(session: Session, secret: str) -> ApiKey | None:
+    """The active key for ``secret`` (constant-time hash comparison), else ``None``."""
+    if not secret.startswith(KEY_PREFIX):
+        return None
+    key_id = secret[len(KEY_PREFIX):].rsplit("_", 1)[0]
+    if not key_id.startswith("k_"):
+        return None
+    key = session.get(ApiKey, key_id[:32])
+    if key is None or key.revoked_at is not None:
+        return None
+    return key if hmac.compare_digest(key.secret_sha256, hash_secret(secret)) else None
+
+
+# ----------------------------------------------------------------------------------- experiments
+def get_experiment(session: Session, study_id: str, exp_id: str) -> Experiment | None:
+    return session.scalars(
+        select(Experiment).where(Experiment.study_id == study_id, Experiment.exp_id == exp_id)
+    ).first()
+
+
+def list_experiments(session: Session, study_id: str) -> Sequence[Experiment]:
+    return session.scalars(select(Experiment).where(Experiment.study_id == study_id).order_by(Experiment.pk)).all()
+
+
+def count_experiments(session: Session, study_id: str) -> int:
+    return int(session.scalar(select(func.count()).select_from(Experiment).where(Experiment.study_id == study_id))
+               or 0)
+
+
+def add_experiment(session: Session, exp: Experiment, revision: int) -> Experiment:
+    session.add(exp)
+    session.flush()
+    add_inputs_version(session, exp, None, revision)
+    return exp
+
+
+def add_inputs_version(session: Session, exp: Experiment, t_locked: float | None, revision: int) -> None:
+    seq = session.scalar(select(func.coalesce(func.max(ExperimentInputs.seq), 0)).where(
+        ExperimentInputs.experiment_pk == exp.pk)) or 0
+    session.add(ExperimentInputs(experiment_pk=exp.pk, seq=int(seq) + 1, inputs=exp.inputs, t_locked=t_locked,
+                                 revision=revision))
+    session.flush()
+
+
+def inputs_history(session: Session, exp_pk: int) -> Sequence[ExperimentInputs]:
+    return session.scalars(
+        select(ExperimentInputs).where(ExperimentInputs.experiment_pk == exp_pk).order_by(ExperimentInputs.seq)
+    ).all()
+
+
+def experiment_stats(session: Session, exp_pks: Iterable[int]) -> dict[int, tuple[int, float | None, int]]:
+    """``{pk: (n_measurements, latest t, inputs_version)}``."""
+    pks = list(exp_pks)
+    if not pks:
+        return {}
+    out: dict[int, tuple[int, float | None, int]] = {pk: (0, None, 0) for pk in pks}
+    rows = session.execute(
+        select(Measurement.experiment_pk, func.count(), func.max(Measurement.t))
+        .where(Measurement.experiment_pk.in_(pks)).group_by(Measurement.experiment_pk)
+    ).all()
+    for pk, n, t in rows:
+        out[pk] = (int(n), None if t is None else float(t), 0)
+    for pk, seq in session.execute(
+        select(ExperimentInputs.experiment_pk, func.max(ExperimentInputs.seq))
+        .where(ExperimentInputs.experiment_pk.in_(pks)).group_by(ExperimentInputs.experiment_pk)
+    ).all():
+        n, t, _ = out[pk]
+        out[pk] = (n, t, int(seq))
+    return out
+
+
+# ---------------------------------------------------------------------------------- measurements
+def existing_measurement_keys(session: Session, exp_pk: int, times: Iterable[float]) -> set[tuple[float, str, float]]:
+    ts = sorted(set(times))
+    found: set[tuple[float, str, float]] = set()
+    for i in range(0, len(ts), 500):
+        chunk = ts[i:i + 500]
+        for t, out, v in session.execute(
+            select(Measurement.t, Measurement.output, Measurement.value)
+            .where(Measurement.experiment_pk == exp_pk, Measurement.t.in_(chunk))
+        ).all():
+            found.add((float(t), out, float(v)))
+    return found
+
+
+def add_measurements(session: Session, exp_pk: int, rows: Sequence[tuple[float, str, float, float | None]],
+                     revision: int) -> None:
+    now = utcnow()
+    session.add_all([Measurement(experiment_pk=exp_pk, t=t, output=o, value=v, sigma=s, revision=revision,
+                                 created_at=now) for t, o, v, s in rows])
+    session.flush()
+
+
+def list_measurements(session: Session, exp_pk: int, since_revision: int = 0) -> Sequence[Measurement]:
+    return session.scalars(
+        select(Measurement).where(Measurement.experiment_pk == exp_pk, Measurement.revision > since_revision)
+        .order_by(Measurement.t, Measurement.output, Measurement.pk)
+    ).all()
+
+
+def study_measurements(session: Session, study_id: str) -> Sequence[Row[Any]]:
+    """``(exp_id, t, output, value, sigma)`` for every measurement of the study, time-sorted."""
+    return session.execute(
+        select(Experiment.exp_id, Measurement.t, Measurement.output, Measurement.value, Measurement.sigma)
+        .join(Experiment, Experiment.pk == Measurement.experiment_pk).where(Experiment.study_id == study_id)
+        .order_by(Experiment.pk, Measurement.t, Measurement.output, Measurement.pk)
+    ).all()
+
+
+# ---------------------------------------------------------------------------------- idempotency
+def get_idempotency(session: Session, study_id: str, key: str) -> IdempotencyRecord | None:
+    return session.scalars(
+        select(IdempotencyRecord).where(IdempotencyRecord.study_id == study_id, IdempotencyRecord.key == key)
+    ).first()
+
+
+def put_idempotency(session: Session, study_id: str, key: str, request_sha256: str, status_code: int,
+                    response: dict[str, Any]) -> None:
+    session.add(IdempotencyRecord(study_id=study_id, key=key, request_sha256=request_sha256,
+                                  status_code=status_code, response=response))
+    session.flush()
+
+
+# ------------------------------------------------------------------------------ model, estimates
+def get_model_version(session: Session, study_id: str, version: int) -> ModelVersion | None:
+    return session.scalars(
+        select(ModelVersion).where(ModelVersion.study_id == study_id, ModelVersion.version == version)
+    ).first()
+
+
+def list_model_versions(session: Session, study_id: str) -> Sequence[ModelVersion]:
+    return session.scalars(
+        select(ModelVersion).where(ModelVersion.study_id == study_id).order_by(ModelVersion.version)
+    ).all()
+
+
+def estimates_by_version(session: Session, study_id: str) -> dict[int, list[Row[Any]]]:
+    """``{model_version: [(revision, status, body), …]}`` ordered by revision (the error history)."""
+    out: dict[int, list[Row[Any]]] = {}
+    for row in session.execute(
+        select(Estimate.model_version, Estimate.revision, Estimate.status, Estimate.body)
+        .where(Estimate.study_id == study_id).order_by(Estimate.model_version, Estimate.revision)
+    ).all():
+        out.setdefault(int(row[0]), []).append(row)
+    return out
+
+
+def latest_estimate(session: Session, study_id: str, model_version: int, *, ok_only: bool = False) -> Estimate | None:
+    q = select(Estimate).where(Estimate.study_id == study_id, Estimate.model_version == model_version)
+    if ok_only:
+        q = q.where(Estimate.status == "ok")
+    return session.scalars(q.order_by(Estimate.revision.desc()).limit(1)).first()
+
+
+def put_estimate(session: Session, study_id: str, model_version: int, revision: int, status: str,
+                 body: dict[str, Any], error: str | None, job_pk: int | None) -> None:
+    """Insert (or replace) the estimate of ``(study, model_version, revision)``."""
+    row = session.scalars(select(Estimate).where(
+        Estimate.study_id == study_id, Estimate.model_version == model_version, Estimate.revision == revision)).first()
+    if row is None:
+        session.add(Estimate(study_id=study_id, model_version=model_version, revision=revision, status=status,
+                             body=body, error=error, job_pk=job_pk))
+    else:
+        row.status, row.body, row.error, row.job_pk, row.created_at = status, body, error, job_pk, utcnow()
+    session.flush()
+
+
+def get_online_state(session: Session, study_id: str, model_version: int) -> OnlineStateRow | None:
+    return session.get(OnlineStateRow, (study_id, model_version))
+
+
+def put_online_state(session: Session, study_id: str, model_version: int, revision: int, data: bytes) -> None:
+    row = session.get(OnlineStateRow, (study_id, model_version))
+    if row is None:
+        session.add(OnlineStateRow(study_id=study_id, model_version=model_version, revision=revision, data=data))
+    else:
+        row.revision, row.data, row.updated_at = revision, data, utcnow()
+    session.flush()
+
+
+def queued_jobs(session: Session) -> int:
+    return int(session.scalar(select(func.count()).select_from(Job).where(Job.status == "queued")) or 0)
+
+
+def latest_job(session: Session, study_id: str) -> Job | None:
+    return session.scalars(select(Job).where(Job.study_id == study_id).order_by(Job.pk.desc()).limit(1)).first()
+
+
+def count_rows(session: Session) -> dict[str, int]:
+    """Row count of every table (tests compare these before and after a rejected request)."""
+    from .models import Base
+
+    return {t.name: int(session.scalar(select(func.count()).select_from(t)) or 0)
+            for t in Base.metadata.sorted_tables}
+
+
+def touch_experiment(session: Session, exp: Experiment) -> None:
+    session.execute(update(Experiment).where(Experiment.pk == exp.pk).values(updated_at=utcnow()))
