@@ -207,16 +207,16 @@ def _bands(
     cov: np.ndarray | None,
     experiments: Sequence[Experiment],
     constants: Mapping[str, float],
-) -> dict[str, dict[str, list[float]]]:
+) -> dict[str, dict[str, list[float | None]]]:
     """Predicted outputs on dense grids with 95 % confidence bands (delta method in log10 θ)."""
     grids = [dense_grid(e) for e in experiments]
     exps = [e.with_t_out(g.tolist()) for e, g in zip(experiments, grids, strict=True)]
     res = simulate(compiled, 10.0**x, prepare(compiled, exps, constants), sensitivities=cov is not None)
-    out: dict[str, dict[str, list[float]]] = {}
+    out: dict[str, dict[str, list[float | None]]] = {}
     G = res.dy_log10()[0] if cov is not None else None
     for e, exp in enumerate(exps):
         n = int(res.nout[e])
-        traj: dict[str, list[float]] = {"t": grids[e].tolist()}
+        traj: dict[str, list[float | None]] = {"t": [float(t) for t in grids[e]]}
         for j, name in enumerate(res.output_names):
             y = res.y[0, e, :n, j]
             if G is not None and cov is not None:
@@ -231,7 +231,7 @@ def _bands(
     return out
 
 
-def _finite_list(a: np.ndarray) -> list[float | None]:  # type: ignore[misc]
+def _finite_list(a: np.ndarray) -> list[float | None]:
     return [float(v) if math.isfinite(v) else None for v in np.asarray(a, dtype=float)]
 
 
@@ -286,7 +286,7 @@ def reidentify(
     rng = np.random.default_rng([config.seed, state.updates])
     prior_lo, prior_hi = np.array(spec.lower_bounds), np.array(spec.upper_bounds)
     if not fit_meas:
-        body = {
+        body: dict[str, Any] = {
             "status": "insufficient_data",
             "message": "no measurements on any fit experiment yet",
             "parameters": {

@@ -1,0 +1,257 @@
+"""The re-identification worker: claims jobs, runs the compute off-thread, heartbeats, stores results.
+
+Run it in the API process (``Settings.inprocess_worker``) or as its own process
+(``python -m service.worker``, ``run_worker(settings)``); any number of workers may share one
+database.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import signal
+import socket
+import threading
+import time
+import uuid
+from collections.abc import Callable
+from concurrent.futures import TimeoutError as FutureTimeout
+from concurrent.futures.process import BrokenProcessPool
+from dataclasses import dataclass
+from typing import Any
+
+from sqlalchemy import Engine
+
+from . import jobs, store
+from .compute import ComputeExecutor, online_available, run_reidentify
+from .db import make_engine, make_sessionmaker, run_migrations, write_session
+from .logs import configure_logging
+from .metrics import Metrics
+from .settings import Settings
+
+__all__ = ["Worker", "run_worker"]
+
+log = logging.getLogger("igbt.worker")
+
+Compute = Callable[..., tuple[dict[str, Any], bytes]]
+
+
+@dataclass(frozen=True)
+class Snapshot:
+    """Everything a job needs, read in the claiming transaction."""
+
+    study_id: str
+    revision: int
+    model_version: int
+    args: tuple[Any, ...]  # for the compute function
+
+
+class Worker:
+    """Claims and runs jobs. ``compute`` defaults to :func:`service.compute.run_reidentify`
+    (an injection seam: tests pass a callable to exercise the queue mechanics)."""
+
+    def __init__(self, settings: Settings, *, engine: Engine | None = None, compute: Compute | None = None,
+                 metrics: Metrics | None = None, worker_id: str | None = None,
+                 executor: ComputeExecutor | None = None) -> None:
+        self.settings = settings
+        self.engine = engine or make_engine(settings.database_url)
+        self._read, self._write = make_sessionmaker(self.engine)
+        self.compute: Compute = compute or run_reidentify
+        self._default_compute = compute is None
+        self.metrics = metrics
+        self.worker_id = worker_id or f"{socket.gethostname()}:{os.getpid()}:{uuid.uuid4().hex[:6]}"
+        self.executor = executor or ComputeExecutor(settings.compute_isolation)
+        self._stop = threading.Event()
+        self._wake = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._warned = False
+        self._lost: set[int] = set()
+        self._last_beat: dict[int, float] = {}
+
+    # ------------------------------------------------------------------------------ lifecycle
+    def start(self) -> threading.Thread:
+        self._thread = threading.Thread(target=self.run_forever, name="igbt-worker", daemon=True)
+        self._thread.start()
+        return self._thread
+
+    def stop(self, timeout: float = 10.0) -> None:
+        self._stop.set()
+        self._wake.set()
+        if self._thread is not None:
+            self._thread.join(timeout)
+        self.executor.shutdown()
+
+    def wake(self) -> None:
+        """New work may be available (called after an ingest commit in the same process)."""
+        self._wake.set()
+
+    def run_forever(self) -> None:
+        log.info("worker started", extra={"worker_id": self.worker_id})
+        while not self._stop.is_set():
+            try:
+                ran = self.run_once()
+            except Exception:
+                log.exception("worker loop error")
+                ran = False
+            if not ran:
+                self._wake.wait(self.settings.worker_poll_seconds)
+                self._wake.clear()
+        log.info("worker stopped", extra={"worker_id": self.worker_id})
+
+    @property
+    def compute_available(self) -> bool:
+        return not self._default_compute or online_available()
+
+    # ---------------------------------------------------------------------------------- a job
+    def run_once(self) -> bool:
+        """Recover stale claims, then claim and run one job. ``True`` if a job was run."""
+        self.recover_stale()
+        if not self.compute_available:
+            if not self._warned:
+                log.error("igbt_core.online is not available; jobs stay queued until a worker with it runs")
+                self._warned = True
+            return False
+        with write_session(self._write) as session:
+            job = jobs.claim(session, self.worker_id)
+            snap = self._snapshot(session, job) if job else None
+        if job is None or snap is None:
+            return False
+        self._run(job, snap)
+        return True
+
+    def recover_stale(self) -> int:
+        with write_session(self._write) as session:
+            recovered = jobs.requeue_stale(session, stale_seconds=self.settings.job_stale_seconds,
+                                           max_attempts=self.settings.job_max_attempts)
+            for pk, study_id, status, revision in recovered:
+                log.warning("stale job recovered", extra={"job_id": pk, "study_id": study_id, "status": status})
+                if status == "failed" and revision is not None:
+                    self._store_failure(session, study_id, revision, "worker lost (no heartbeat)", pk)
+        return len(recovered)
+
+    def _snapshot(self, session: Any, job: jobs.ClaimedJob) -> Snapshot:
+        study = store.get_study(session, job.study_id)
+        assert study is not None
+        mv = store.get_model_version(session, study.id, study.model_version)
+        assert mv is not None
+        exps = [
+            {"id": e.exp_id, "role": e.role, "initial_state": e.initial_state, "inputs": e.inputs,
+             "constants": e.constants, "t0": e.t0, "t_end": e.t_end, "t_out": e.t_out}
+            for e in store.list_experiments(session, study.id)
+        ]
+        meas = [tuple(r) for r in store.study_measurements(session, study.id)]
+        state = store.get_online_state(session, study.id, study.model_version)
+        jobs.set_started_revision(session, job, study.revision)
+        args = (dict(study.config), dict(mv.spec), exps, meas, state.data if state else None)
+        return Snapshot(study.id, study.revision, study.model_version, args)
+
+    def _run(self, job: jobs.ClaimedJob, snap: Snapshot) -> None:
+        started = time.monotonic()
+        extra = {"job_id": job.pk, "study_id": job.study_id, "revision": snap.revision, "attempt": job.attempts}
+        log.info("job started", extra=extra)
+        outcome = "ok"
+        try:
+            result = self._supervise(job, snap)
+            if result is None:
+                outcome = "lost"
+                return
+            body, state = result
+            outcome = self._store_result(job, snap, body, state)
+        except Exception as exc:
+            outcome = "error"
+            if isinstance(exc, BrokenProcessPool | FutureTimeout):
+                self.executor.reset()
+            message = "compute timed out" if isinstance(exc, FutureTimeout) else f"{type(exc).__name__}: {exc}"
+            log.warning("job failed", extra=extra | {"error": message})
+            with write_session(self._write) as session:
+                status = jobs.fail(session, job, message, max_attempts=self.settings.job_max_attempts,
+                                   backoff_seconds=self.settings.job_retry_backoff_seconds)
+                if status == "failed":
+                    self._store_failure(session, job.study_id, snap.revision, message, job.pk,
+                                        model_version=snap.model_version)
+        finally:
+            if self.metrics:
+                self.metrics.job_seconds.labels(outcome=outcome).observe(time.monotonic() - started)
+            log.info("job finished", extra=extra | {"outcome": outcome,
+                                                    "duration_ms": round(1000 * (time.monotonic() - started), 1)})
+
+    def _supervise(self, job: jobs.ClaimedJob, snap: Snapshot) -> tuple[dict[str, Any], bytes] | None:
+        """Run the compute; heartbeat while it runs. ``None`` if the claim was lost or we stop."""
+        future = self.executor.submit(self.compute, *snap.args)
+        deadline = time.monotonic() + self.settings.job_timeout_seconds
+        while True:
+            try:
+                return future.result(timeout=min(self.settings.job_heartbeat_seconds, 1.0))
+            except FutureTimeout:
+                pass
+            if time.monotonic() > deadline:
+                raise FutureTimeout()
+            if self._stop.is_set():
+                self.executor.reset()
+                with write_session(self._write) as session:
+                    jobs.release(session, job)
+                return None
+            self._maybe_heartbeat(job)
+            if job.pk in self._lost:
+                self.executor.reset()
+                return None
+
+    def _maybe_heartbeat(self, job: jobs.ClaimedJob) -> None:
+        now = time.monotonic()
+        if now - self._last_beat.get(job.pk, 0.0) < self.settings.job_heartbeat_seconds:
+            return
+        self._last_beat[job.pk] = now
+        with write_session(self._write) as session:
+            if not jobs.heartbeat(session, job):
+                log.warning("job claim lost", extra={"job_id": job.pk})
+                self._lost.add(job.pk)
+
+    def _store_result(self, job: jobs.ClaimedJob, snap: Snapshot, body: dict[str, Any], state: bytes) -> str:
+        status = body.get("status", "ok")
+        if status not in ("ok", "insufficient_data"):
+            status = "failed"
+        with write_session(self._write) as session:
+            store.lock_study(session, job.study_id)
+            if not jobs.complete(session, job, snap.revision):
+                session.rollback()
+                return "lost"
+            store.put_estimate(session, job.study_id, snap.model_version, snap.revision, status, body, None, job.pk)
+            store.put_online_state(session, job.study_id, snap.model_version, snap.revision, state)
+        return status
+
+    def _store_failure(self, session: Any, study_id: str, revision: int, message: str, job_pk: int,
+                       model_version: int | None = None) -> None:
+        if model_version is None:
+            study = store.get_study(session, study_id)
+            model_version = study.model_version if study else 1
+        existing = store.latest_estimate(session, study_id, model_version)
+        if existing is not None and existing.revision >= revision and existing.status != "failed":
+            return
+        store.put_estimate(session, study_id, model_version, revision, "failed", {"error": message}, message, job_pk)
+
+
+def run_worker(settings: Settings | None = None) -> None:
+    """Run a worker process until SIGTERM/SIGINT (``igbt worker``)."""
+    settings = settings or Settings()
+    configure_logging(settings.log_level)
+    engine = make_engine(settings.database_url)
+    if settings.run_migrations:
+        run_migrations(engine)
+    worker = Worker(settings, engine=engine)
+
+    def _stop(signum: int, _frame: Any) -> None:
+        log.info("signal received, stopping", extra={"signal": signum})
+        worker._stop.set()
+        worker._wake.set()
+
+    signal.signal(signal.SIGTERM, _stop)
+    signal.signal(signal.SIGINT, _stop)
+    try:
+        worker.run_forever()
+    finally:
+        worker.executor.shutdown()
+        engine.dispose()
+
+
+if __name__ == "__main__":
+    run_worker()
