@@ -1,0 +1,116 @@
+"""``GET /estimate`` (long-poll) and ``POST /experiments/{id}/predict``."""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import time
+from typing import Annotated, Any
+
+from fastapi import APIRouter, Query, Request
+from fastapi.concurrency import run_in_threadpool
+from fastapi.responses import JSONResponse
+
+from .. import store
+from ..compute import ComputeUnavailable, jsonable, online_available, run_predict
+from ..db import read_session
+from ..deps import PredictorDep, ReadAuth, SettingsDep
+from ..errors import ComputeTimeout, NoEstimate, Unavailable, ValidationFailed, error_responses
+from ..schemas import EstimatePublic, JobPublic, PredictPublic, PredictRequest
+from ..validation import check_past_unchanged, validate_experiment
+from ._common import experiment_or_404, spec_of
+
+router = APIRouter(tags=["estimate"])
+log = logging.getLogger("igbt.service")
+
+
+def _iso(dt: Any) -> str | None:
+    if dt is None:
+        return None
+    return (dt if dt.tzinfo else dt.replace(tzinfo=__import__("datetime").UTC)).isoformat()
+
+
+def load_estimate(request: Request, study_id: str) -> dict[str, Any]:
+    """The estimate body for the study's current model version (``pending`` if none yet)."""
+    with read_session(request.app.state.read_sessions) as session:
+        study = store.get_study(session, study_id)
+        assert study is not None
+        est = store.latest_estimate(session, study_id, study.model_version)
+        job = store.latest_job(session, study_id)
+        job_json = JobPublic.model_validate(job).model_dump() if job else None
+        if est is None:
+            return {"revision": None, "data_revision": study.revision, "status": "pending",
+                    "model_version": study.model_version, "stale": study.revision > 0, "parameters": {},
+                    "error": None, "job": job_json, "created_at": None}
+        body = dict(est.body) if isinstance(est.body, dict) else {}
+        body.update(revision=est.revision, data_revision=study.revision, status=est.status,
+                    model_version=est.model_version, stale=est.revision < study.revision, error=est.error,
+                    job=job_json, created_at=_iso(est.created_at))
+        return body
+
+
+@router.get("/estimate", response_model=EstimatePublic, responses=error_responses(401, 422))
+async def get_estimate(request: Request, principal: ReadAuth, settings: SettingsDep,
+                       min_revision: Annotated[int | None, Query(ge=0, le=2**62,
+                                                                 description="wait until revision ≥ this")] = None,
+                       wait: Annotated[float, Query(ge=0, le=3600, allow_inf_nan=False,
+                                                    description="seconds to long-poll (capped)")] = 0.0,
+                       ) -> JSONResponse:
+    """The current estimate. With ``min_revision=R&wait=S`` waits up to S seconds (capped at
+    ``long_poll_max_seconds``) until the estimate reflects data revision R; on timeout it returns
+    the latest estimate as it is (check ``revision``)."""
+    deadline = time.monotonic() + min(wait, settings.long_poll_max_seconds)
+    while True:
+        body = await run_in_threadpool(load_estimate, request, principal.study_id)
+        reached = min_revision is None or (body["revision"] is not None and body["revision"] >= min_revision)
+        if reached or time.monotonic() >= deadline or await request.is_disconnected():
+            return JSONResponse(jsonable(body))
+        await asyncio.sleep(min(settings.long_poll_interval_seconds, max(deadline - time.monotonic(), 0.0)))
+
+
+def _predict_args(request: Request, study_id: str, experiment_id: str, body: PredictRequest) -> tuple[Any, ...]:
+    with read_session(request.app.state.read_sessions) as session:
+        study = store.get_study(session, study_id)
+        assert study is not None
+        exp = experiment_or_404(session, study_id, experiment_id)
+        est = store.latest_estimate(session, study_id, study.model_version, ok_only=True)
+        if est is None:
+            raise NoEstimate("no estimate yet: post measurements and wait for GET /estimate to report 'ok'")
+        _, t_latest, _ = store.experiment_stats(session, [exp.pk])[exp.pk]
+        inputs = {**exp.inputs, **body.inputs}
+        check_past_unchanged(exp.inputs, inputs, t_latest, exp.t0)
+        t_end = body.t_end if body.t_end is not None else exp.t_end
+        if t_latest is not None and t_end < t_latest:
+            raise ValidationFailed(f"must not be before the latest measurement (t={t_latest:g})", field="t_end")
+        spec = spec_of(session, study)
+        data = {"id": exp.exp_id, "role": exp.role, "initial_state": exp.initial_state, "inputs": inputs,
+                "constants": exp.constants, "t0": exp.t0, "t_end": t_end, "t_out": exp.t_out}
+        validate_experiment(spec, data)
+        if body.t_grid is not None and any(t < exp.t0 for t in body.t_grid):
+            raise ValidationFailed(f"times must be ≥ t0={exp.t0:g}", field="t_grid")
+        return dict(study.config), spec, dict(est.body), data, body.t_grid, est.revision, study.model_version
+
+
+@router.post("/experiments/{experiment_id}/predict", response_model=PredictPublic,
+             responses=error_responses(400, 401, 404, 409, 413, 422, 503), tags=["estimate"])
+async def predict(experiment_id: str, body: PredictRequest, request: Request, principal: ReadAuth,
+                  settings: SettingsDep, predictor: PredictorDep) -> JSONResponse:
+    """Predicted trajectories with bands for hypothetical future inputs (the past stays as measured),
+    from the latest ``ok`` estimate."""
+    config, spec, est, data, t_grid, revision, model_version = await run_in_threadpool(
+        _predict_args, request, principal.study_id, experiment_id, body)
+    if not online_available():
+        raise Unavailable("the compute engine (igbt_core.online) is not installed on this server")
+    future = predictor.submit(run_predict, config, spec, est, data, t_grid)
+    try:
+        traj = await asyncio.wait_for(asyncio.wrap_future(future), settings.predict_timeout_seconds)
+    except TimeoutError:
+        predictor.reset()
+        raise ComputeTimeout(f"prediction took longer than {settings.predict_timeout_seconds:g} s") from None
+    except ComputeUnavailable as exc:
+        raise Unavailable(str(exc)) from None
+    except ValueError as exc:
+        raise ValidationFailed(str(exc), field=getattr(exc, "field", None)) from None
+    out = {"experiment_id": experiment_id, "estimate_revision": revision, "model_version": model_version,
+           "t_end": data["t_end"], "trajectories": {experiment_id: traj}}
+    return JSONResponse(jsonable(out))

@@ -1,0 +1,93 @@
+"""``/experiments/{id}/measurements``: durable, idempotent, deduplicated ingest."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import time
+from typing import Annotated
+
+from fastapi import APIRouter, Header, Query, Request, status
+from fastapi.responses import JSONResponse
+
+from .. import jobs, store
+from ..deps import MetricsDep, ReadAuth, SessionDep, SettingsDep, WriteAuth, WriterDep
+from ..db import write_session
+from ..errors import IdempotencyConflict, PayloadTooLarge, ValidationFailed, error_responses
+from ..schemas import MeasurementPublic, MeasurementsAccepted, MeasurementsCreate, MeasurementsPublic
+from ._common import experiment_or_404, spec_of, wake_worker
+
+router = APIRouter(prefix="/experiments", tags=["measurements"])
+
+IdempotencyKey = Annotated[str | None, Header(alias="Idempotency-Key", min_length=1, max_length=200,
+                                              pattern=r"^[\x21-\x7e]+$",
+                                              description="retry-safe: the same key and body store once")]
+
+
+def _fingerprint(experiment_id: str, body: MeasurementsCreate) -> str:
+    payload = {"path": f"/experiments/{experiment_id}/measurements", "body": body.model_dump(mode="json")}
+    return hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()
+
+
+@router.post("/{experiment_id}/measurements", status_code=status.HTTP_202_ACCEPTED,
+             response_model=MeasurementsAccepted, responses=error_responses(400, 401, 403, 404, 409, 413, 422))
+def post_measurements(experiment_id: str, body: MeasurementsCreate, principal: WriteAuth, writer: WriterDep,
+                      settings: SettingsDep, metrics: MetricsDep, request: Request,
+                      idempotency_key: IdempotencyKey = None) -> JSONResponse:
+    """Append measurements. Answers 202 only after they are committed. Identical measurements
+    (same experiment, t, output, value) are stored once and counted as ``duplicates``; with an
+    ``Idempotency-Key`` the whole request is stored once and the first answer is replayed.
+    A batch with any new measurement increments the data revision and queues a re-identification."""
+    started = time.perf_counter()
+    limit = settings.max_measurements_per_request
+    if len(body.measurements) > limit:
+        raise PayloadTooLarge(f"at most {limit} measurements per request; got {len(body.measurements)}",
+                              field="measurements")
+    fingerprint = _fingerprint(experiment_id, body) if idempotency_key else ""
+    with write_session(writer) as session:
+        study = store.lock_study(session, principal.study_id)
+        if idempotency_key:
+            record = store.get_idempotency(session, study.id, idempotency_key)
+            if record is not None:
+                if record.request_sha256 != fingerprint:
+                    raise IdempotencyConflict("Idempotency-Key was used for a different request",
+                                              field="Idempotency-Key")
+                return JSONResponse(record.response, status_code=record.status_code,
+                                    headers={"Idempotent-Replayed": "true"})
+        exp = experiment_or_404(session, study.id, experiment_id)
+        outputs = set(spec_of(session, study)["outputs"])
+        for i, m in enumerate(body.measurements):
+            if m.output not in outputs:
+                raise ValidationFailed(f"unknown output {m.output!r}; the model has {', '.join(sorted(outputs))}",
+                                       field=f"measurements[{i}].output")
+            if m.t < exp.t0:
+                raise ValidationFailed(f"before the experiment starts (t0={exp.t0:g})", field=f"measurements[{i}].t")
+        seen = store.existing_measurement_keys(session, exp.pk, (m.t for m in body.measurements))
+        rows = []
+        for m in body.measurements:
+            key = (m.t, m.output, m.value)
+            if key not in seen:
+                seen.add(key)
+                rows.append((m.t, m.output, m.value, m.sigma))
+        revision = study.revision
+        if rows:
+            revision = store.bump_revision(session, study)
+            store.add_measurements(session, exp.pk, rows, revision)
+            jobs.enqueue(session, study.id, revision)
+        answer = MeasurementsAccepted(revision=revision, accepted=len(rows),
+                                      duplicates=len(body.measurements) - len(rows)).model_dump()
+        if idempotency_key:
+            store.put_idempotency(session, study.id, idempotency_key, fingerprint, 202, answer)
+    metrics.ingest_seconds.observe(time.perf_counter() - started)
+    if rows:
+        wake_worker(request)
+    return JSONResponse(answer, status_code=202)
+
+
+@router.get("/{experiment_id}/measurements", response_model=MeasurementsPublic, responses=error_responses(401, 404))
+def list_measurements(experiment_id: str, principal: ReadAuth, session: SessionDep,
+                      since_revision: Annotated[int, Query(ge=0, le=2**62)] = 0) -> MeasurementsPublic:
+    """Stored measurements sorted by time (then output); ``since_revision`` returns only newer ones."""
+    exp = experiment_or_404(session, principal.study_id, experiment_id)
+    data = [MeasurementPublic.model_validate(m) for m in store.list_measurements(session, exp.pk, since_revision)]
+    return MeasurementsPublic(experiment_id=exp.exp_id, data=data, count=len(data))
