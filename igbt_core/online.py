@@ -275,6 +275,7 @@ def reidentify(
     timings: dict[str, float] = {}
     spec = config.model
     compiled = compile_model(spec)
+    compiled.prefetch_sensitivities()
     if state is None or state.model_key != compiled.key:
         state = OnlineState(model_key=compiled.key)
     if state.m_id is None:

@@ -192,6 +192,7 @@ def screen(
     hi = problem.prior_upper if upper is None else upper
     samples = latin_hypercube_log10(n_sim, lo, hi, rng)
     model = compile_model(problem.compiled)
+    model.prefetch_sensitivities()  # compile the refinement's kernels while screening runs
     cache = ScreeningCache.build(
         model,
         list(problem.fit_experiments) + list(extra_experiments),

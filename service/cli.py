@@ -107,8 +107,9 @@ def _cmd_bench(args: argparse.Namespace) -> int:
                     f"  igbt     {g['seconds'] * 1e3:9.3f} ms",
                     f"  baseline {g['baseline_seconds'] * 1e3:9.3f} ms",
                     f"  speedup  {g['speedup']:9.1f} ×   max error {g['max_error_sigma']:.2e} σ per unit log10 θ",
-                    f"kernels: cold compile {d['compile']['cold_seconds']:.2f} s,"
-                    f" cached load {d['compile']['cached_seconds']:.3f} s",
+                    f"new model variant: screening can start after {d['compile']['states_ready_seconds']:.2f} s,"
+                    f" sensitivities ready after {d['compile']['ready_seconds']:.2f} s (compiled while 1000 samples"
+                    f" screen); cached in a fresh process {d['compile']['cached_seconds']:.3f} s",
                     f"M_id of the case study: {d['identifiability']['seconds']:.3f} s",
                 ]
             )

@@ -1,4 +1,10 @@
-"""Kernel compile cost: a never-seen model variant (cold) and the same variant from the cache."""
+"""Kernel compile cost: a never-seen model variant (cold) and the same variant from the cache.
+
+``states_ready_seconds``: from the new spec to its first state-only simulation (screening can
+start). ``ready_seconds``: until the sensitivity kernels are compiled too — they compile in a
+background thread while a 1000-sample screening runs, as in the service. ``cached_seconds``: the
+same variant in a fresh process (kernels loaded from disk), states and sensitivities.
+"""
 
 from __future__ import annotations
 
@@ -28,29 +34,43 @@ def variant(nonce: int) -> ModelSpec:
     return replace(base, name=f"fedbatch_variant_{nonce}", rates=rates).validate()
 
 
-def _time_compile(spec: ModelSpec) -> float:
-    t0 = time.perf_counter()
-    compiled = compile_system(spec.to_symbolic())
-    # the first call of each kernel also counts (it must be ready to simulate)
-    from ..casestudy import experiments
+def _time_ready(spec: ModelSpec, screening: int = 1000) -> dict[str, float]:
+    from ..casestudy import case_study, experiments
+    from ..sampling import latin_hypercube_log10
     from ..simulate.batch import simulate
 
-    simulate(compiled, np.array(spec.lower_bounds), experiments()[:1], constants=spec.constants)
-    return time.perf_counter() - t0
+    exps = experiments()
+    t0 = time.perf_counter()
+    compiled = compile_system(spec.to_symbolic())
+    simulate(compiled, np.array(spec.lower_bounds), exps[:1], constants=spec.constants)
+    states = time.perf_counter() - t0
+    compiled.prefetch_sensitivities()
+    P = latin_hypercube_log10(screening, case_study().lower, case_study().upper, np.random.default_rng(0))
+    simulate(compiled, P, exps, constants=spec.constants)
+    screened = time.perf_counter() - t0
+    simulate(compiled, np.array(spec.lower_bounds), exps[:1], constants=spec.constants, sensitivities=True)
+    return {"states_ready": states, "screened": screened, "ready": time.perf_counter() - t0}
 
 
 def bench_compile() -> dict[str, Any]:
     """Seconds until a new variant simulates (cold) and until the same variant simulates in a fresh process."""
-    _time_compile(fedbatch())  # the generic integrator itself is compiled once (or loaded) first
+    _time_ready(fedbatch(), screening=10)  # the generic integrator itself is compiled once (or loaded) first
     nonce = uuid.uuid4().int % 10**9
-    cold = _time_compile(variant(nonce))
+    cold = _time_ready(variant(nonce))
     code = (
-        "import json, time; t0 = time.perf_counter();"
-        "from igbt_core.benchmarks.compile import variant, _time_compile;"
-        f"print(json.dumps({{'seconds': _time_compile(variant({nonce}))}}))"
+        "import json;"
+        "from igbt_core.benchmarks.compile import variant, _time_ready;"
+        f"print(json.dumps(_time_ready(variant({nonce}), screening=10)))"
     )
     out = subprocess.run(
         [sys.executable, "-c", code], capture_output=True, text=True, env=os.environ.copy(), check=True
     )
-    cached = json.loads(out.stdout.strip().splitlines()[-1])["seconds"]
-    return {"cold_seconds": cold, "cached_seconds": cached, "nonce": nonce}
+    cached = json.loads(out.stdout.strip().splitlines()[-1])
+    return {
+        "states_ready_seconds": cold["states_ready"],
+        "screening_1000_done_seconds": cold["screened"],
+        "ready_seconds": cold["ready"],
+        "cached_seconds": cached["ready"],
+        "cold_seconds": cold["ready"],
+        "nonce": nonce,
+    }

@@ -10,6 +10,7 @@ import math
 import threading
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -98,6 +99,13 @@ class SimulationResult:
 
 
 _BY_SPEC: dict[str, CompiledModel] = {}
+
+
+def _null_kernels() -> tuple[Any, Any, Any]:
+    """Placeholders for the sensitivity kernels in state-only runs (never called there)."""
+    from . import _null
+
+    return _null.jacp, _null.djac, _null.dout
 
 
 def compile_model(model: ModelSpec | CompiledModel) -> CompiledModel:
@@ -204,14 +212,15 @@ def simulate(
     bad_theta = ~np.all(np.isfinite(P), axis=1)
     P_run = P.copy()
     P_run[bad_theta] = 1.0
+    jacp, djac, dout = compiled.sensitivity_kernels() if sensitivities else _null_kernels()
     with _NUMBA_LOCK:
         integrate_batch(
             compiled.rhs,
             compiled.jac,
-            compiled.jacp,
-            compiled.djac,
+            jacp,
+            djac,
             compiled.out,
-            compiled.dout,
+            dout,
             P_run,
             X0,
             seg_t,
