@@ -1,0 +1,130 @@
+"""The dataset format on disk: ``experiments.json`` + ``measurements.csv`` (long format).
+
+``experiments.json`` is a JSON list of experiment bodies exactly as ``POST /experiments`` takes
+them (``id``, ``role``, ``initial_state``, ``inputs``, ``constants``, ``t_end``, optionally
+``t_out``). ``measurements.csv`` has the header ``experiment_id,time,output,value[,sigma]``.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from .problem import Measurement
+from .simulate.experiment import Experiment, ExperimentError
+
+__all__ = ["Dataset", "load_dataset", "save_dataset", "case_study_dataset", "experiment_from_body"]
+
+MAX_ROWS = 1_000_000
+
+
+@dataclass(frozen=True)
+class Dataset:
+    experiments: tuple[Experiment, ...]
+    measurements: tuple[Measurement, ...]
+
+    def experiment_bodies(self) -> list[dict[str, Any]]:
+        out = []
+        for e in self.experiments:
+            body = e.to_json()
+            body.pop("t0", None)
+            if not body["t_out"]:
+                body.pop("t_out")
+            out.append(body)
+        return out
+
+
+def experiment_from_body(body: dict[str, Any], where: str = "experiments[0]") -> Experiment:
+    """An ``Experiment`` from a ``POST /experiments`` body; errors name the field."""
+    if not isinstance(body, dict):
+        raise ExperimentError("must be an object", field=where)
+    allowed = {"id", "role", "initial_state", "inputs", "constants", "t_end", "t_out", "t0", "description"}
+    extra = set(body) - allowed
+    if extra:
+        raise ExperimentError("unknown field", field=f"{where}.{sorted(extra)[0]}")
+    for req in ("id", "initial_state", "t_end"):
+        if req not in body:
+            raise ExperimentError("required", field=f"{where}.{req}")
+    try:
+        return Experiment(
+            id=str(body["id"]),
+            role=body.get("role", "fit"),
+            initial_state={k: float(v) for k, v in body["initial_state"].items()},
+            inputs={k: [list(map(float, p)) for p in v] for k, v in body.get("inputs", {}).items()},
+            constants={k: float(v) for k, v in body.get("constants", {}).items()},
+            t_end=float(body["t_end"]),
+            t_out=tuple(float(t) for t in body.get("t_out", ())),
+            t0=float(body.get("t0", 0.0)),
+        )
+    except ExperimentError as exc:
+        raise ExperimentError(str(exc).split(": ", 1)[-1], field=f"{where}.{exc.field}") from None
+    except (TypeError, ValueError, AttributeError) as exc:
+        raise ExperimentError(f"malformed experiment ({exc})", field=where) from None
+
+
+def load_dataset(directory: str | Path) -> Dataset:
+    """Read a dataset directory; errors name the file, row and column at fault."""
+    root = Path(directory)
+    try:
+        bodies = json.loads((root / "experiments.json").read_text())
+    except FileNotFoundError:
+        raise FileNotFoundError(f"{root / 'experiments.json'} not found") from None
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"experiments.json: invalid JSON ({exc.msg}, line {exc.lineno})") from None
+    if not isinstance(bodies, list):
+        raise ValueError("experiments.json: must be a JSON list of experiment bodies")
+    exps = tuple(experiment_from_body(b, f"experiments[{i}]") for i, b in enumerate(bodies))
+    ids = {e.id for e in exps}
+    meas: list[Measurement] = []
+    path = root / "measurements.csv"
+    with path.open(newline="") as fh:
+        reader = csv.DictReader(fh)
+        need = {"experiment_id", "time", "output", "value"}
+        if reader.fieldnames is None or not need <= set(reader.fieldnames):
+            raise ValueError(f"measurements.csv: header must contain {sorted(need)}")
+        for row_no, row in enumerate(reader, start=2):
+            if row_no > MAX_ROWS:
+                raise ValueError(f"measurements.csv: more than {MAX_ROWS} rows")
+            where = f"measurements.csv line {row_no}"
+            if row["experiment_id"] not in ids:
+                raise ValueError(f"{where}: unknown experiment {row['experiment_id']!r}")
+            try:
+                t, v = float(row["time"]), float(row["value"])
+                s = float(row["sigma"]) if row.get("sigma") not in (None, "") else None
+            except ValueError:
+                raise ValueError(f"{where}: time, value and sigma must be numbers") from None
+            if not (math.isfinite(t) and math.isfinite(v)) or (s is not None and not (math.isfinite(s) and s > 0)):
+                raise ValueError(f"{where}: non-finite value or non-positive sigma")
+            meas.append(Measurement(row["experiment_id"], t, row["output"], v, s))
+    return Dataset(exps, tuple(meas))
+
+
+def save_dataset(directory: str | Path, experiments: Sequence[Experiment], measurements: Sequence[Measurement]) -> Path:
+    root = Path(directory)
+    root.mkdir(parents=True, exist_ok=True)
+    ds = Dataset(tuple(experiments), tuple(measurements))
+    (root / "experiments.json").write_text(json.dumps(ds.experiment_bodies(), indent=1) + "\n")
+    with (root / "measurements.csv").open("w", newline="") as fh:
+        w = csv.writer(fh)
+        with_sigma = any(m.sigma is not None for m in measurements)
+        w.writerow(["experiment_id", "time", "output", "value"] + (["sigma"] if with_sigma else []))
+        for m in sorted(measurements, key=lambda m: (m.experiment_id, m.t, m.output)):
+            row = [m.experiment_id, repr(m.t), m.output, repr(m.value)]
+            if with_sigma:
+                row.append("" if m.sigma is None else repr(m.sigma))
+            w.writerow(row)
+    return root
+
+
+def case_study_dataset(kind: str = "noisy") -> Dataset:
+    """The pinned case study (AV1, AV2 fit; CV validate) in the dataset format."""
+    from . import casestudy as cs
+    from .problem import measurements_from_tables
+
+    exps = tuple(e.with_t_out(()) for e in cs.experiments())
+    return Dataset(exps, tuple(measurements_from_tables(cs.load_data(kind))))
