@@ -12,7 +12,7 @@ from sqlalchemy.orm import Session, sessionmaker
 from . import store
 from .compute import ConfigError, build_config, config_to_json, default_config
 from .db import make_engine, make_sessionmaker, run_migrations, write_session
-from .errors import AlreadyExists, NotFound, ValidationFailed, field_path
+from .errors import AlreadyExistsError, InputValidationError, NotFoundError, field_path
 from .settings import Settings
 
 __all__ = ["create_key", "create_study", "ensure_study", "resolve_config"]
@@ -20,7 +20,7 @@ __all__ = ["create_key", "create_study", "ensure_study", "resolve_config"]
 
 def resolve_config(settings: Settings, config: Any) -> Any:
     """A ``StudyConfig`` from ``None`` (the default), a ``StudyConfig``, or a mapping in the
-    service's study-config format (``schemas.StudyConfigIn``). Raises ``ValidationFailed``."""
+    service's study-config format (``schemas.StudyConfigIn``). Raises ``InputValidationError``."""
     if config is None:
         return default_config()
     if not isinstance(config, Mapping):
@@ -30,14 +30,14 @@ def resolve_config(settings: Settings, config: Any) -> Any:
                             max_screening_budget=settings.max_screening_budget)
     except ValidationError as exc:
         first = exc.errors()[0]
-        raise ValidationFailed(str(first["msg"]), field=field_path(first["loc"])) from None
+        raise InputValidationError(str(first["msg"]), field=field_path(first["loc"])) from None
     except ConfigError as exc:
-        raise ValidationFailed(str(exc).split(": ", 1)[-1], field=exc.field) from None
+        raise InputValidationError(str(exc).split(": ", 1)[-1], field=exc.field) from None
 
 
 def _insert_study(session: Session, name: str, config: Any) -> str:
     if store.get_study_by_name(session, name) is not None:
-        raise AlreadyExists(f"a study named {name!r} exists", field="name")
+        raise AlreadyExistsError(f"a study named {name!r} exists", field="name")
     spec = config.model
     study = store.create_study(session, name, config_to_json(config), spec.to_json(), spec.content_hash())
     return study.id
@@ -62,7 +62,7 @@ def _engine(settings: Settings) -> Engine:
 def create_study(settings: Settings, name: str, config: Any = None) -> str:
     """Create a study; returns its id. ``config``: see :func:`resolve_config`."""
     if not name or len(name) > 200:
-        raise ValidationFailed("must be 1 to 200 characters", field="name")
+        raise InputValidationError("must be 1 to 200 characters", field="name")
     cfg = resolve_config(settings, config)
     engine = _engine(settings)
     try:
@@ -76,12 +76,12 @@ def create_key(settings: Settings, study_id: str, role: str, label: str = "") ->
     """A new API key for ``study_id`` with ``role`` (read | write | admin); returns the secret,
     which is shown only here (the database keeps its SHA-256)."""
     if role not in store.ROLES:
-        raise ValidationFailed(f"must be one of {', '.join(store.ROLES)}", field="role")
+        raise InputValidationError(f"must be one of {', '.join(store.ROLES)}", field="role")
     engine = _engine(settings)
     try:
         with write_session(make_sessionmaker(engine)[1]) as session:
             if store.get_study(session, study_id) is None:
-                raise NotFound(f"study {study_id!r} not found", field="study_id")
+                raise NotFoundError(f"study {study_id!r} not found", field="study_id")
             _, secret = store.create_key(session, study_id, role, label)
             return secret
     finally:

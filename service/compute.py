@@ -12,10 +12,11 @@ import importlib.util
 import json
 import math
 import multiprocessing
+import re
 import threading
 from collections.abc import Callable, Mapping, Sequence
 from concurrent.futures import Executor, Future, ProcessPoolExecutor, ThreadPoolExecutor
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, fields, replace
 from types import ModuleType
 from typing import Any
 
@@ -26,7 +27,7 @@ from igbt_core.noise import NoiseModel
 from igbt_core.simulate import Experiment
 
 __all__ = [
-    "ComputeExecutor", "ComputeUnavailable", "FallbackConfig", "build_config", "config_from_json",
+    "ComputeExecutor", "ComputeUnavailableError", "FallbackConfig", "build_config", "config_from_json",
     "config_to_json", "default_config", "jsonable", "online_available", "online_module", "run_predict",
     "run_reidentify",
 ]
@@ -34,7 +35,7 @@ __all__ = [
 ONLINE_MODULE = "igbt_core.online"
 
 
-class ComputeUnavailable(RuntimeError):
+class ComputeUnavailableError(RuntimeError):
     """``igbt_core.online`` is not installed (or failed to import)."""
 
 
@@ -42,18 +43,18 @@ def online_available() -> bool:
     """True when ``igbt_core.online`` exists and imports."""
     try:
         online_module()
-    except ComputeUnavailable:
+    except ComputeUnavailableError:
         return False
     return True
 
 
 def online_module() -> ModuleType:
     if importlib.util.find_spec(ONLINE_MODULE) is None:
-        raise ComputeUnavailable(f"{ONLINE_MODULE} is not installed")
+        raise ComputeUnavailableError(f"{ONLINE_MODULE} is not installed")
     try:
         return importlib.import_module(ONLINE_MODULE)
     except Exception as exc:  # a broken module must not take the service down
-        raise ComputeUnavailable(f"{ONLINE_MODULE} failed to import: {exc!r}") from exc
+        raise ComputeUnavailableError(f"{ONLINE_MODULE} failed to import: {exc!r}") from exc
 
 
 # ------------------------------------------------------------------------------- study configs
@@ -87,7 +88,7 @@ class FallbackConfig:
 def _config_class() -> Any:
     try:
         return online_module().StudyConfig
-    except ComputeUnavailable:
+    except ComputeUnavailableError:
         return FallbackConfig
 
 
@@ -159,11 +160,19 @@ def build_config(data: Mapping[str, Any], *, max_spec_bytes: int, max_screening_
         n_out, n_par = len(spec.output_names), len(spec.parameter_names)
         if len(req.m_id) != n_out or any(len(row) != n_par for row in req.m_id):
             raise ConfigError(f"must be a {n_out}×{n_par} matrix (outputs × parameters)", field="m_id")
+    cls = _config_class()
+    extra: dict[str, Any] = {}
+    if req.max_nfev is not None and "max_nfev" in {f.name for f in fields(cls)}:
+        extra["max_nfev"] = req.max_nfev
     try:
-        return _config_class()(model=spec, noise=noise, n_sim=req.n_sim, n_best=req.n_best, n_ref=req.n_ref,
-                               m_id=req.m_id, seed=req.seed)
-    except (SpecError, ValueError) as exc:
-        raise ConfigError(str(exc), field=getattr(exc, "field", "config")) from None
+        return cls(model=spec, noise=noise, n_sim=req.n_sim, n_best=req.n_best, n_ref=req.n_ref, m_id=req.m_id,
+                   seed=req.seed, **extra)
+    except SpecError as exc:
+        raise ConfigError(str(exc).split(": ", 1)[-1], field=exc.field) from None
+    except ValueError as exc:  # StudyConfig messages start with the field: "n_sim: must be …"
+        match = re.match(r"^([A-Za-z_][\w.\[\]]*): (.*)$", str(exc), re.S)
+        field, message = (match.group(1), match.group(2)) if match else ("config", str(exc))
+        raise ConfigError(message, field=field) from None
 
 
 # ---------------------------------------------------------------------------------- JSON safety
@@ -195,8 +204,8 @@ def _config(config_json: Mapping[str, Any], spec_json: Mapping[str, Any]) -> tup
     online = online_module()
     config = online.StudyConfig.from_json(dict(config_json))
     spec = ModelSpec.from_json(dict(spec_json))
-    if spec.content_hash() != config.model.content_hash():
-        config = replace(config, model=spec)
+    if spec.content_hash() != config.model.content_hash():  # a newer model version (effects)
+        config = config.with_model(spec) if hasattr(config, "with_model") else replace(config, model=spec)
     return online, config
 
 

@@ -13,7 +13,7 @@ from sqlalchemy.orm import Session, sessionmaker
 from . import store
 from .compute import ComputeExecutor
 from .db import read_session
-from .errors import Forbidden, Unauthorized
+from .errors import ForbiddenError, UnauthorizedError
 from .metrics import Metrics
 from .settings import Settings
 
@@ -73,19 +73,19 @@ def _principal(request: Request,
     secret = bearer.credentials if bearer else api_key
     challenge = {"WWW-Authenticate": "Bearer"}
     if not secret:
-        raise Unauthorized("missing API key: send 'Authorization: Bearer <key>' or 'X-API-Key: <key>'",
+        raise UnauthorizedError("missing API key: send 'Authorization: Bearer <key>' or 'X-API-Key: <key>'",
                            headers=challenge)
     with read_session(request.app.state.read_sessions) as session:
         key = store.find_key(session, secret.strip())
         if key is None:
-            raise Unauthorized("invalid or revoked API key", headers=challenge)
+            raise UnauthorizedError("invalid or revoked API key", headers=challenge)
         return Principal(key.study_id, key.role, key.id)
 
 
 def require(role: str):  # type: ignore[no-untyped-def]
     def _dep(principal: Annotated[Principal, Depends(_principal)]) -> Principal:
         if store.ROLES[principal.role] < store.ROLES[role]:
-            raise Forbidden(f"this route needs role {role!r}; the key has {principal.role!r}")
+            raise ForbiddenError(f"this route needs role {role!r}; the key has {principal.role!r}")
         return principal
 
     return _dep

@@ -4,24 +4,24 @@ Every error leaves the service as ``{"error": {"type", "message", "field", "deta
 ``field`` is the dotted path to the fault (``measurements[3].sigma``) or null. No stack trace is
 ever sent to a client.
 
-ServiceError                    500 internal_error
-├── BadRequest                  400 bad_request
-│   └── InvalidJSON             400 invalid_json
-├── Unauthorized                401 unauthorized
-├── Forbidden                   403 forbidden
-├── NotFound                    404 not_found
-├── Conflict                    409 conflict
-│   ├── AlreadyExists           409 already_exists
-│   ├── IdempotencyConflict     409 idempotency_conflict
-│   ├── ImmutablePast           409 immutable_past
-│   └── NoEstimate              409 no_estimate
-├── PayloadTooLarge             413 payload_too_large
-├── ValidationFailed            422 validation_error
-└── Unavailable                 503 unavailable
-    └── ComputeTimeout          504 compute_timeout
+ServiceError                        500 internal_error
+├── BadRequestError                 400 bad_request
+│   └── InvalidJSONError            400 invalid_json
+├── UnauthorizedError               401 unauthorized
+├── ForbiddenError                  403 forbidden
+├── NotFoundError                   404 not_found
+├── ConflictError                   409 conflict
+│   ├── AlreadyExistsError          409 already_exists
+│   ├── IdempotencyConflictError    409 idempotency_conflict
+│   ├── ImmutablePastError          409 immutable_past
+│   └── NoEstimateError             409 no_estimate
+├── PayloadTooLargeError            413 payload_too_large
+├── InputValidationError            422 validation_error
+└── UnavailableError                503 unavailable
+    └── ComputeTimeoutError         504 compute_timeout
 
 Core errors (``SpecError``, ``ExperimentError``, ``ValueError`` from configs) become
-``ValidationFailed`` in :func:`from_core_error`.
+``InputValidationError`` in :func:`from_core_error`.
 """
 
 from __future__ import annotations
@@ -36,10 +36,10 @@ from fastapi.responses import JSONResponse
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 __all__ = [
-    "AlreadyExists", "BadRequest", "ComputeTimeout", "Conflict", "Forbidden", "IdempotencyConflict",
-    "ImmutablePast", "InvalidJSON", "NoEstimate", "NotFound", "PayloadTooLarge", "ServiceError",
-    "Unauthorized", "Unavailable", "ValidationFailed", "error_body", "field_path", "from_core_error",
-    "install_error_handlers", "ERROR_RESPONSES", "error_responses",
+    "AlreadyExistsError", "BadRequestError", "ComputeTimeoutError", "ConflictError", "ERROR_RESPONSES",
+    "ForbiddenError", "IdempotencyConflictError", "ImmutablePastError", "InputValidationError", "InvalidJSONError",
+    "NoEstimateError", "NotFoundError", "PayloadTooLargeError", "ServiceError", "UnauthorizedError",
+    "UnavailableError", "error_body", "error_responses", "field_path", "from_core_error", "install_error_handlers",
 ]
 
 log = logging.getLogger("igbt.service")
@@ -58,59 +58,59 @@ class ServiceError(Exception):
         self.headers = headers
 
 
-class BadRequest(ServiceError):
+class BadRequestError(ServiceError):
     status_code, type = 400, "bad_request"
 
 
-class InvalidJSON(BadRequest):
+class InvalidJSONError(BadRequestError):
     type = "invalid_json"
 
 
-class Unauthorized(ServiceError):
+class UnauthorizedError(ServiceError):
     status_code, type = 401, "unauthorized"
 
 
-class Forbidden(ServiceError):
+class ForbiddenError(ServiceError):
     status_code, type = 403, "forbidden"
 
 
-class NotFound(ServiceError):
+class NotFoundError(ServiceError):
     status_code, type = 404, "not_found"
 
 
-class Conflict(ServiceError):
+class ConflictError(ServiceError):
     status_code, type = 409, "conflict"
 
 
-class AlreadyExists(Conflict):
+class AlreadyExistsError(ConflictError):
     type = "already_exists"
 
 
-class IdempotencyConflict(Conflict):
+class IdempotencyConflictError(ConflictError):
     type = "idempotency_conflict"
 
 
-class ImmutablePast(Conflict):
+class ImmutablePastError(ConflictError):
     type = "immutable_past"
 
 
-class NoEstimate(Conflict):
+class NoEstimateError(ConflictError):
     type = "no_estimate"
 
 
-class PayloadTooLarge(ServiceError):
+class PayloadTooLargeError(ServiceError):
     status_code, type = 413, "payload_too_large"
 
 
-class ValidationFailed(ServiceError):
+class InputValidationError(ServiceError):
     status_code, type = 422, "validation_error"
 
 
-class Unavailable(ServiceError):
+class UnavailableError(ServiceError):
     status_code, type = 503, "unavailable"
 
 
-class ComputeTimeout(Unavailable):
+class ComputeTimeoutError(UnavailableError):
     status_code, type = 504, "compute_timeout"
 
 
@@ -137,14 +137,14 @@ def field_path(loc: Sequence[int | str], prefix: str = "") -> str | None:
 
 
 def from_core_error(exc: Exception, prefix: str = "") -> ServiceError:
-    """Map an ``igbt_core`` validation error to :class:`ValidationFailed`, keeping its field."""
+    """Map an ``igbt_core`` validation error to :class:`InputValidationError`, keeping its field."""
     field = getattr(exc, "field", None)
     message = str(exc)
     if field and message.startswith(f"{field}: "):
         message = message[len(field) + 2:]
     if prefix:
         field = f"{prefix}.{field}" if field else prefix
-    return ValidationFailed(message, field=field)
+    return InputValidationError(message, field=field)
 
 
 def _validation_details(exc: RequestValidationError) -> list[dict[str, Any]]:

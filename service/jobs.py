@@ -15,13 +15,17 @@ from __future__ import annotations
 import secrets
 from dataclasses import dataclass
 from datetime import datetime, timedelta
+from typing import Any
 
 from sqlalchemy import and_, exists, select, text, update
 from sqlalchemy.orm import Session, aliased
 
 from .models import Job, Study, utcnow
 
-__all__ = ["ClaimedJob", "claim", "complete", "enqueue", "fail", "heartbeat", "release", "requeue_stale", "set_started_revision"]
+__all__ = [
+    "ClaimedJob", "claim", "complete", "enqueue", "fail", "heartbeat", "release", "requeue_stale",
+    "set_started_revision",
+]
 
 
 @dataclass(frozen=True)
@@ -128,6 +132,7 @@ def _queued_exists(session: Session, study_id: str, other_than: int) -> bool:
 def _retry_or_fail(session: Session, pk: int, study_id: str, attempts: int, error: str, *, max_attempts: int,
                    backoff_seconds: float) -> str:
     now = utcnow()
+    values: dict[str, Any]
     if attempts >= max_attempts:
         status, values = "failed", {"finished_at": now}
     elif _queued_exists(session, study_id, pk):
@@ -177,7 +182,7 @@ def requeue_stale(session: Session, *, stale_seconds: float, max_attempts: int,
     """
     cutoff = (now or utcnow()) - timedelta(seconds=stale_seconds)
     stale = (Job.status == "running", Job.heartbeat_at < cutoff)
-    out = []
+    out: list[tuple[int, str, str, int | None]] = []
     for pk, study_id in session.execute(select(Job.pk, Job.study_id).where(*stale)).all():
         _lock_study(session, study_id)  # lock order everywhere: study, then its jobs
         row = session.execute(
@@ -194,7 +199,7 @@ def requeue_stale(session: Session, *, stale_seconds: float, max_attempts: int,
 
 
 def _lock_study(session: Session, study_id: str) -> None:
-    session.execute(select(Study.id).where(Study.id == study_id).with_for_update())
+    session.execute(select(Study.id).where(Study.id == study_id).with_for_update(key_share=True))
 
 
 def lock_timeout(session: Session, seconds: float) -> None:

@@ -6,10 +6,10 @@ Inputs forbid unknown fields and non-finite numbers (``NaN``/``Infinity`` litera
 
 from __future__ import annotations
 
-from datetime import datetime
+from datetime import UTC, datetime
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, StringConstraints
+from pydantic import AfterValidator, AliasChoices, BaseModel, ConfigDict, Field, StringConstraints
 
 __all__ = [
     "ApiKeyCreate", "ApiKeyPublic", "ErrorDetail", "ErrorResponse", "EstimatePublic", "ExperimentCreate",
@@ -20,6 +20,11 @@ __all__ = [
     "VersionError",
 ]
 
+def _utc(dt: datetime) -> datetime:
+    return dt if dt.tzinfo else dt.replace(tzinfo=UTC)  # SQLite returns naive UTC timestamps
+
+
+UtcDatetime = Annotated[datetime, AfterValidator(_utc)]
 FiniteFloat = Annotated[float, Field(allow_inf_nan=False)]
 PositiveFloat = Annotated[float, Field(gt=0, allow_inf_nan=False)]
 Name = Annotated[str, StringConstraints(pattern=r"^[A-Za-z][A-Za-z0-9_]{0,63}$")]
@@ -50,7 +55,7 @@ class ErrorResponse(BaseModel):
 
 
 # ----------------------------------------------------------------------------------- experiments
-_EXP_EXAMPLE = {
+_EXP_EXAMPLE: Any = {
     "id": "AV2",
     "role": "fit",
     "initial_state": {"c_S": 20.0, "c_X": 2.0, "c_P": 0.0, "V": 1.0},
@@ -109,10 +114,11 @@ class InputsUpdate(_In):
 class ExperimentPublic(_Out):
     model_config = ConfigDict(from_attributes=True, json_schema_extra={"examples": [
         _EXP_EXAMPLE | {"t0": 0.0, "t_out": [], "description": "", "n_measurements": 12, "t_latest": 9.0,
-                        "inputs_version": 1, "created_at": "2024-06-01T08:00:00Z", "updated_at": "2024-06-01T08:00:00Z"}]})
+                        "inputs_version": 1, "created_at": "2024-06-01T08:00:00Z",
+                        "updated_at": "2024-06-01T08:00:00Z"}]})
 
     id: str
-    role: Role
+    role: str
     initial_state: dict[str, float]
     inputs: dict[str, list[list[float]]]
     constants: dict[str, float]
@@ -123,11 +129,16 @@ class ExperimentPublic(_Out):
     n_measurements: int = Field(description="stored measurements")
     t_latest: float | None = Field(description="latest measurement time; inputs before it are immutable")
     inputs_version: int
-    created_at: datetime
-    updated_at: datetime
+    created_at: UtcDatetime
+    updated_at: UtcDatetime
 
 
 class ExperimentsPublic(BaseModel):
+    model_config = ConfigDict(json_schema_extra={"examples": [{"count": 1, "data": [
+        _EXP_EXAMPLE | {"t0": 0.0, "t_out": [], "description": "", "n_measurements": 12, "t_latest": 9.0,
+                        "inputs_version": 1, "created_at": "2024-06-01T08:00:00Z",
+                        "updated_at": "2024-06-01T08:00:00Z"}]}]})
+
     data: list[ExperimentPublic]
     count: int
 
@@ -137,10 +148,18 @@ class InputsVersionPublic(_Out):
     inputs: dict[str, list[list[float]]]
     t_locked: float | None
     revision: int
-    created_at: datetime
+    created_at: UtcDatetime
 
 
 class InputsHistoryPublic(BaseModel):
+    model_config = ConfigDict(json_schema_extra={"examples": [{
+        "experiment_id": "AV2", "current": {"u_S": [[18.0, 40.0, 0.001], [40.0, 96.0, 0.004]]},
+        "history": [
+            {"seq": 1, "inputs": {"u_S": [[18.0, 96.0, 0.001]]}, "t_locked": None, "revision": 2,
+             "created_at": "2024-06-01T08:00:00Z"},
+            {"seq": 2, "inputs": {"u_S": [[18.0, 40.0, 0.001], [40.0, 96.0, 0.004]]}, "t_locked": 39.0,
+             "revision": 31, "created_at": "2024-06-02T23:00:00Z"}]}]})
+
     experiment_id: str
     current: dict[str, list[list[float]]]
     history: list[InputsVersionPublic]
@@ -199,7 +218,7 @@ class ParameterEstimate(BaseModel):
 
 
 class JobPublic(_Out):
-    id: int
+    id: int = Field(validation_alias=AliasChoices("id", "pk"))
     status: str
     requested_revision: int
     started_revision: int | None
@@ -236,7 +255,7 @@ class EstimatePublic(BaseModel):
     seed: int | None = None
     error: str | None = None
     job: JobPublic | None = None
-    created_at: datetime | None = None
+    created_at: UtcDatetime | None = None
 
 
 class PredictRequest(_In):
@@ -274,7 +293,7 @@ class ModelPublic(BaseModel):
     content_hash: str
     parent_version: int | None
     note: str
-    created_at: datetime
+    created_at: UtcDatetime
     spec: dict[str, Any]
 
 
@@ -290,7 +309,7 @@ class ModelVersionPublic(BaseModel):
     content_hash: str
     parent_version: int | None
     note: str
-    created_at: datetime
+    created_at: UtcDatetime
     current: bool
     errors: list[VersionError] = Field(description="error history: one entry per estimated data revision")
 
@@ -322,9 +341,10 @@ class StudyConfigIn(_In):
     model: str | dict[str, Any] = "fedbatch"
     noise: NoiseIn | None = None
     bounds: dict[Name, Annotated[list[PositiveFloat], Field(min_length=2, max_length=2)]] | None = None
-    n_sim: Annotated[int, Field(ge=1)] = 500
+    n_sim: Annotated[int, Field(ge=10)] = 500
     n_best: Annotated[int, Field(ge=1)] = 10
-    n_ref: Annotated[int, Field(ge=1, le=1000)] = 5
+    n_ref: Annotated[int, Field(ge=1, le=50)] = 5
+    max_nfev: Annotated[int, Field(ge=5, le=2000)] | None = Field(None, description="local solver budget per start")
     m_id: Literal["computed", "table3"] | list[list[Literal[0, 1]]] = "computed"
     seed: Annotated[int, Field(ge=0, le=2**63 - 1)] = 0
 
@@ -338,7 +358,7 @@ class StudyPublic(BaseModel):
     name: str
     revision: int
     model_version: int
-    created_at: datetime
+    created_at: UtcDatetime
     role: str = Field(description="the role of the key making this request")
     config: dict[str, Any]
 

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import ipaddress
-from typing import Literal
+from typing import Annotated, Literal
 
 from pydantic import Field, model_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
@@ -28,30 +28,30 @@ class Settings(BaseSettings):
 
     database_url: str = "sqlite:///./igbt.db"
     host: str = "127.0.0.1"
-    port: int = Field(8000, ge=0, le=65535)
+    port: Annotated[int, Field(ge=0, le=65535)] = 8000
     no_auth: bool = False
     default_study_name: str = "default"
 
     # limits
-    max_body_bytes: int = Field(1_000_000, gt=0)
-    max_measurements_per_request: int = Field(5_000, gt=0)
-    max_screening_budget: int = Field(20_000, gt=0)
-    max_spec_bytes: int = Field(200_000, gt=0)
-    max_experiments_per_study: int = Field(1_000, gt=0)
+    max_body_bytes: Annotated[int, Field(gt=0)] = 1_000_000
+    max_measurements_per_request: Annotated[int, Field(gt=0)] = 5_000
+    max_screening_budget: Annotated[int, Field(gt=0)] = 20_000
+    max_spec_bytes: Annotated[int, Field(gt=0)] = 200_000
+    max_experiments_per_study: Annotated[int, Field(gt=0)] = 1_000
 
     # jobs and workers
     inprocess_worker: bool = True
     compute_isolation: Literal["process", "thread"] = "process"
-    worker_poll_seconds: float = Field(0.5, gt=0)
-    job_heartbeat_seconds: float = Field(5.0, gt=0)
-    job_stale_seconds: float = Field(60.0, gt=0)
-    job_max_attempts: int = Field(3, ge=1)
-    job_retry_backoff_seconds: float = Field(2.0, ge=0)
-    job_timeout_seconds: float = Field(3600.0, gt=0)
-    predict_timeout_seconds: float = Field(60.0, gt=0)
+    worker_poll_seconds: Annotated[float, Field(gt=0)] = 0.5
+    job_heartbeat_seconds: Annotated[float, Field(gt=0)] = 5.0
+    job_stale_seconds: Annotated[float, Field(gt=0)] = 60.0
+    job_max_attempts: Annotated[int, Field(ge=1)] = 3
+    job_retry_backoff_seconds: Annotated[float, Field(ge=0)] = 2.0
+    job_timeout_seconds: Annotated[float, Field(gt=0)] = 3600.0
+    predict_timeout_seconds: Annotated[float, Field(gt=0)] = 60.0
 
-    long_poll_max_seconds: float = Field(30.0, ge=0)
-    long_poll_interval_seconds: float = Field(0.2, gt=0)
+    long_poll_max_seconds: Annotated[float, Field(ge=0)] = 30.0
+    long_poll_interval_seconds: Annotated[float, Field(gt=0)] = 0.2
     log_level: str = "INFO"
     run_migrations: bool = True
 

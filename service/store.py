@@ -4,11 +4,12 @@ from __future__ import annotations
 
 import hashlib
 import hmac
+import re
 import secrets
 from collections.abc import Iterable, Sequence
 from typing import Any
 
-from sqlalchemy import Row, func, select, update
+from sqlalchemy import func, select, update
 from sqlalchemy.orm import Session
 
 from .models import (
@@ -35,6 +36,7 @@ __all__ = [
 
 ROLES = {"read": 0, "write": 1, "admin": 2}
 KEY_PREFIX = "igbt_"
+_KEY_RE = re.compile(r"^igbt_(k_[0-9a-f]{12})_[A-Za-z0-9_\-]{20,}$")
 
 
 # ------------------------------------------------------------------------------ studies and keys
@@ -56,10 +58,12 @@ def get_study_by_name(session: Session, name: str) -> Study | None:
 
 
 def lock_study(session: Session, study_id: str) -> Study:
-    """The study row, locked for this transaction (PostgreSQL ``FOR UPDATE``; SQLite holds the
-    database write lock from ``BEGIN IMMEDIATE``). Serialises all writes of one study."""
+    """The study row, locked for this transaction (PostgreSQL ``FOR NO KEY UPDATE``, which does
+    not block foreign-key checks of rows referencing the study; SQLite holds the database write
+    lock from ``BEGIN IMMEDIATE``). Serialises all writes of one study."""
     study = session.scalars(
-        select(Study).where(Study.id == study_id).with_for_update().execution_options(populate_existing=True)
+        select(Study).where(Study.id == study_id).with_for_update(key_share=True)
+        .execution_options(populate_existing=True)
     ).one()
     return study
 
@@ -88,12 +92,10 @@ def create_key(session: Session, study_id: str, role: str, label: str = "") -> t
 
 def find_key(session: Session, secret: str) -> ApiKey | None:
     """The active key for ``secret`` (constant-time hash comparison), else ``None``."""
-    if not secret.startswith(KEY_PREFIX):
+    match = _KEY_RE.match(secret)
+    if match is None:
         return None
-    key_id = secret[len(KEY_PREFIX):].rsplit("_", 1)[0]
-    if not key_id.startswith("k_"):
-        return None
-    key = session.get(ApiKey, key_id[:32])
+    key = session.get(ApiKey, match.group(1))
     if key is None or key.revoked_at is not None:
         return None
     return key if hmac.compare_digest(key.secret_sha256, hash_secret(secret)) else None
@@ -146,14 +148,14 @@ def experiment_stats(session: Session, exp_pks: Iterable[int]) -> dict[int, tupl
         select(Measurement.experiment_pk, func.count(), func.max(Measurement.t))
         .where(Measurement.experiment_pk.in_(pks)).group_by(Measurement.experiment_pk)
     ).all()
-    for pk, n, t in rows:
-        out[pk] = (int(n), None if t is None else float(t), 0)
+    for pk, n, t_max in rows:
+        out[pk] = (int(n), None if t_max is None else float(t_max), 0)
     for pk, seq in session.execute(
         select(ExperimentInputs.experiment_pk, func.max(ExperimentInputs.seq))
         .where(ExperimentInputs.experiment_pk.in_(pks)).group_by(ExperimentInputs.experiment_pk)
     ).all():
-        n, t, _ = out[pk]
-        out[pk] = (n, t, int(seq))
+        count, latest, _ = out[pk]
+        out[pk] = (count, latest, int(seq))
     return out
 
 
@@ -186,13 +188,14 @@ def list_measurements(session: Session, exp_pk: int, since_revision: int = 0) ->
     ).all()
 
 
-def study_measurements(session: Session, study_id: str) -> Sequence[Row[Any]]:
+def study_measurements(session: Session, study_id: str) -> list[tuple[Any, ...]]:
     """``(exp_id, t, output, value, sigma)`` for every measurement of the study, time-sorted."""
-    return session.execute(
+    rows = session.execute(
         select(Experiment.exp_id, Measurement.t, Measurement.output, Measurement.value, Measurement.sigma)
         .join(Experiment, Experiment.pk == Measurement.experiment_pk).where(Experiment.study_id == study_id)
         .order_by(Experiment.pk, Measurement.t, Measurement.output, Measurement.pk)
     ).all()
+    return [tuple(r) for r in rows]
 
 
 # ---------------------------------------------------------------------------------- idempotency
@@ -222,14 +225,14 @@ def list_model_versions(session: Session, study_id: str) -> Sequence[ModelVersio
     ).all()
 
 
-def estimates_by_version(session: Session, study_id: str) -> dict[int, list[Row[Any]]]:
+def estimates_by_version(session: Session, study_id: str) -> dict[int, list[tuple[int, str, Any]]]:
     """``{model_version: [(revision, status, body), …]}`` ordered by revision (the error history)."""
-    out: dict[int, list[Row[Any]]] = {}
+    out: dict[int, list[tuple[int, str, Any]]] = {}
     for row in session.execute(
         select(Estimate.model_version, Estimate.revision, Estimate.status, Estimate.body)
         .where(Estimate.study_id == study_id).order_by(Estimate.model_version, Estimate.revision)
     ).all():
-        out.setdefault(int(row[0]), []).append(row)
+        out.setdefault(int(row[0]), []).append((int(row[1]), str(row[2]), row[3]))
     return out
 
 

@@ -11,7 +11,7 @@ from igbt_core.models import ModelSpec, SpecError, SymbolicSystem
 from igbt_core.simulate import Experiment, ExperimentError
 from igbt_core.simulate.experiment import initial_state_vector, segments
 
-from .errors import ImmutablePast, from_core_error
+from .errors import ImmutablePastError, from_core_error
 
 __all__ = ["check_past_unchanged", "model_for", "validate_experiment"]
 
@@ -39,7 +39,7 @@ def model_for(spec_json: Mapping[str, Any]) -> tuple[ModelSpec, SymbolicSystem]:
 
 def validate_experiment(spec_json: Mapping[str, Any], data: Mapping[str, Any]) -> Experiment:
     """An ``igbt_core`` Experiment from ``data``, checked against the model (states, inputs,
-    constants); raises ``ValidationFailed`` naming the field."""
+    constants); raises ``InputValidationError`` naming the field."""
     spec, system = model_for(spec_json)
     try:
         exp = Experiment(
@@ -61,7 +61,7 @@ def _value_at(pieces: Pieces, t: float) -> float:
 
 def check_past_unchanged(old: Mapping[str, Pieces], new: Mapping[str, Pieces], t_lock: float | None,
                          t0: float) -> None:
-    """Raise :class:`ImmutablePast` if any input differs from ``old`` on ``[t0, t_lock]``.
+    """Raise :class:`ImmutablePastError` if any input differs from ``old`` on ``[t0, t_lock]``.
 
     The inputs are compared as functions of time, so a piece may be split at ``t_lock`` or
     later; ``field`` names the first new piece (or the input) that rewrites the past.
@@ -78,6 +78,6 @@ def check_past_unchanged(old: Mapping[str, Pieces], new: Mapping[str, Pieces], t
             if not math.isclose(va, vb, rel_tol=1e-12, abs_tol=1e-15):
                 idx = next((i for i, p in enumerate(b) if float(p[0]) < mid < float(p[1])), None)
                 field = f"inputs.{name}[{idx}]" if idx is not None else f"inputs.{name}"
-                raise ImmutablePast(
+                raise ImmutablePastError(
                     f"inputs before t={t_lock:g} (the latest measurement) cannot change: {name} on "
                     f"[{lo:g}, {hi:g}] would change from {va:g} to {vb:g}", field=field)

@@ -8,7 +8,7 @@ from fastapi import Request
 from sqlalchemy.orm import Session
 
 from .. import store
-from ..errors import NotFound
+from ..errors import NotFoundError
 from ..models import Experiment, Study
 from ..schemas import ExperimentPublic
 
@@ -22,7 +22,7 @@ def spec_of(session: Session, study: Study) -> dict[str, Any]:
 def experiment_or_404(session: Session, study_id: str, exp_id: str) -> Experiment:
     exp = store.get_experiment(session, study_id, exp_id)
     if exp is None:
-        raise NotFound(f"experiment {exp_id!r} not found", field="experiment_id")
+        raise NotFoundError(f"experiment {exp_id!r} not found", field="experiment_id")
     return exp
 
 

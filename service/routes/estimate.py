@@ -5,6 +5,7 @@ from __future__ import annotations
 import asyncio
 import logging
 import time
+from datetime import UTC
 from typing import Annotated, Any
 
 from fastapi import APIRouter, Query, Request
@@ -12,22 +13,22 @@ from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import JSONResponse
 
 from .. import store
-from ..compute import ComputeUnavailable, jsonable, online_available, run_predict
+from ..compute import ComputeUnavailableError, jsonable, online_available, run_predict
 from ..db import read_session
 from ..deps import PredictorDep, ReadAuth, SettingsDep
-from ..errors import ComputeTimeout, NoEstimate, Unavailable, ValidationFailed, error_responses
+from ..errors import ComputeTimeoutError, InputValidationError, NoEstimateError, UnavailableError, error_responses
 from ..schemas import EstimatePublic, JobPublic, PredictPublic, PredictRequest
 from ..validation import check_past_unchanged, validate_experiment
 from ._common import experiment_or_404, spec_of
 
-router = APIRouter(tags=["estimate"])
+router = APIRouter(tags=["estimate"], responses=error_responses(422))
 log = logging.getLogger("igbt.service")
 
 
 def _iso(dt: Any) -> str | None:
     if dt is None:
         return None
-    return (dt if dt.tzinfo else dt.replace(tzinfo=__import__("datetime").UTC)).isoformat()
+    return (dt if dt.tzinfo else dt.replace(tzinfo=UTC)).isoformat()
 
 
 def load_estimate(request: Request, study_id: str) -> dict[str, Any]:
@@ -75,19 +76,19 @@ def _predict_args(request: Request, study_id: str, experiment_id: str, body: Pre
         exp = experiment_or_404(session, study_id, experiment_id)
         est = store.latest_estimate(session, study_id, study.model_version, ok_only=True)
         if est is None:
-            raise NoEstimate("no estimate yet: post measurements and wait for GET /estimate to report 'ok'")
+            raise NoEstimateError("no estimate yet: post measurements and wait for GET /estimate to report 'ok'")
         _, t_latest, _ = store.experiment_stats(session, [exp.pk])[exp.pk]
         inputs = {**exp.inputs, **body.inputs}
         check_past_unchanged(exp.inputs, inputs, t_latest, exp.t0)
         t_end = body.t_end if body.t_end is not None else exp.t_end
         if t_latest is not None and t_end < t_latest:
-            raise ValidationFailed(f"must not be before the latest measurement (t={t_latest:g})", field="t_end")
+            raise InputValidationError(f"must not be before the latest measurement (t={t_latest:g})", field="t_end")
         spec = spec_of(session, study)
         data = {"id": exp.exp_id, "role": exp.role, "initial_state": exp.initial_state, "inputs": inputs,
                 "constants": exp.constants, "t0": exp.t0, "t_end": t_end, "t_out": exp.t_out}
         validate_experiment(spec, data)
         if body.t_grid is not None and any(t < exp.t0 for t in body.t_grid):
-            raise ValidationFailed(f"times must be ≥ t0={exp.t0:g}", field="t_grid")
+            raise InputValidationError(f"times must be ≥ t0={exp.t0:g}", field="t_grid")
         return dict(study.config), spec, dict(est.body), data, body.t_grid, est.revision, study.model_version
 
 
@@ -100,17 +101,17 @@ async def predict(experiment_id: str, body: PredictRequest, request: Request, pr
     config, spec, est, data, t_grid, revision, model_version = await run_in_threadpool(
         _predict_args, request, principal.study_id, experiment_id, body)
     if not online_available():
-        raise Unavailable("the compute engine (igbt_core.online) is not installed on this server")
+        raise UnavailableError("the compute engine (igbt_core.online) is not installed on this server")
     future = predictor.submit(run_predict, config, spec, est, data, t_grid)
     try:
         traj = await asyncio.wait_for(asyncio.wrap_future(future), settings.predict_timeout_seconds)
     except TimeoutError:
         predictor.reset()
-        raise ComputeTimeout(f"prediction took longer than {settings.predict_timeout_seconds:g} s") from None
-    except ComputeUnavailable as exc:
-        raise Unavailable(str(exc)) from None
+        raise ComputeTimeoutError(f"prediction took longer than {settings.predict_timeout_seconds:g} s") from None
+    except ComputeUnavailableError as exc:
+        raise UnavailableError(str(exc)) from None
     except ValueError as exc:
-        raise ValidationFailed(str(exc), field=getattr(exc, "field", None)) from None
+        raise InputValidationError(str(exc), field=getattr(exc, "field", None)) from None
     out = {"experiment_id": experiment_id, "estimate_revision": revision, "model_version": model_version,
            "t_end": data["t_end"], "trajectories": {experiment_id: traj}}
     return JSONResponse(jsonable(out))

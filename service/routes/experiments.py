@@ -7,9 +7,9 @@ from typing import Any
 from fastapi import APIRouter, Request, Response, status
 
 from .. import jobs, store
-from ..deps import ReadAuth, SessionDep, SettingsDep, WriteAuth, WriterDep
 from ..db import write_session
-from ..errors import AlreadyExists, ImmutablePast, ValidationFailed, error_responses
+from ..deps import ReadAuth, SessionDep, SettingsDep, WriteAuth, WriterDep
+from ..errors import AlreadyExistsError, ImmutablePastError, InputValidationError, error_responses
 from ..models import Experiment, utcnow
 from ..schemas import (
     ExperimentCreate,
@@ -23,7 +23,7 @@ from ..schemas import (
 from ..validation import check_past_unchanged, validate_experiment
 from ._common import experiment_or_404, experiment_public, experiments_public, spec_of, wake_worker
 
-router = APIRouter(prefix="/experiments", tags=["experiments"])
+router = APIRouter(prefix="/experiments", tags=["experiments"], responses=error_responses(422))
 
 
 def _fields(body: ExperimentCreate | ExperimentUpdate, exp_id: str) -> dict[str, Any]:
@@ -42,9 +42,9 @@ def create_experiment(body: ExperimentCreate, principal: WriteAuth, writer: Writ
     with write_session(writer) as session:
         study = store.lock_study(session, principal.study_id)
         if store.get_experiment(session, study.id, body.id) is not None:
-            raise AlreadyExists(f"experiment {body.id!r} exists; use PUT /experiments/{body.id}", field="id")
+            raise AlreadyExistsError(f"experiment {body.id!r} exists; use PUT /experiments/{body.id}", field="id")
         if store.count_experiments(session, study.id) >= settings.max_experiments_per_study:
-            raise ValidationFailed(f"a study holds at most {settings.max_experiments_per_study} experiments",
+            raise InputValidationError(f"a study holds at most {settings.max_experiments_per_study} experiments",
                                    field="id")
         validate_experiment(spec_of(session, study), data)
         revision = store.bump_revision(session, study)
@@ -77,7 +77,7 @@ def replace_experiment(experiment_id: str, body: ExperimentUpdate, principal: Wr
     """Replace an experiment. Once it has measurements, ``initial_state``, ``constants`` and ``t0``
     are fixed and inputs before the latest measurement time cannot change (409 ``immutable_past``)."""
     if body.id is not None and body.id != experiment_id:
-        raise ValidationFailed("must equal the experiment id in the path", field="id")
+        raise InputValidationError("must equal the experiment id in the path", field="id")
     data = _fields(body, experiment_id)
     with write_session(writer) as session:
         study = store.lock_study(session, principal.study_id)
@@ -86,7 +86,7 @@ def replace_experiment(experiment_id: str, body: ExperimentUpdate, principal: Wr
         if n:
             for name in ("initial_state", "constants", "t0"):
                 if data[name] != getattr(exp, name):
-                    raise ImmutablePast(f"{name} cannot change once the experiment has measurements", field=name)
+                    raise ImmutablePastError(f"{name} cannot change once the experiment has measurements", field=name)
             check_past_unchanged(exp.inputs, data["inputs"], t_latest, exp.t0)
         validate_experiment(spec_of(session, study), data)
         revision = store.bump_revision(session, study)

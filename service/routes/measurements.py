@@ -11,13 +11,13 @@ from fastapi import APIRouter, Header, Query, Request, status
 from fastapi.responses import JSONResponse
 
 from .. import jobs, store
-from ..deps import MetricsDep, ReadAuth, SessionDep, SettingsDep, WriteAuth, WriterDep
 from ..db import write_session
-from ..errors import IdempotencyConflict, PayloadTooLarge, ValidationFailed, error_responses
+from ..deps import MetricsDep, ReadAuth, SessionDep, SettingsDep, WriteAuth, WriterDep
+from ..errors import IdempotencyConflictError, InputValidationError, PayloadTooLargeError, error_responses
 from ..schemas import MeasurementPublic, MeasurementsAccepted, MeasurementsCreate, MeasurementsPublic
 from ._common import experiment_or_404, spec_of, wake_worker
 
-router = APIRouter(prefix="/experiments", tags=["measurements"])
+router = APIRouter(prefix="/experiments", tags=["measurements"], responses=error_responses(422))
 
 IdempotencyKey = Annotated[str | None, Header(alias="Idempotency-Key", min_length=1, max_length=200,
                                               pattern=r"^[\x21-\x7e]+$",
@@ -41,7 +41,7 @@ def post_measurements(experiment_id: str, body: MeasurementsCreate, principal: W
     started = time.perf_counter()
     limit = settings.max_measurements_per_request
     if len(body.measurements) > limit:
-        raise PayloadTooLarge(f"at most {limit} measurements per request; got {len(body.measurements)}",
+        raise PayloadTooLargeError(f"at most {limit} measurements per request; got {len(body.measurements)}",
                               field="measurements")
     fingerprint = _fingerprint(experiment_id, body) if idempotency_key else ""
     with write_session(writer) as session:
@@ -50,7 +50,7 @@ def post_measurements(experiment_id: str, body: MeasurementsCreate, principal: W
             record = store.get_idempotency(session, study.id, idempotency_key)
             if record is not None:
                 if record.request_sha256 != fingerprint:
-                    raise IdempotencyConflict("Idempotency-Key was used for a different request",
+                    raise IdempotencyConflictError("Idempotency-Key was used for a different request",
                                               field="Idempotency-Key")
                 return JSONResponse(record.response, status_code=record.status_code,
                                     headers={"Idempotent-Replayed": "true"})
@@ -58,10 +58,11 @@ def post_measurements(experiment_id: str, body: MeasurementsCreate, principal: W
         outputs = set(spec_of(session, study)["outputs"])
         for i, m in enumerate(body.measurements):
             if m.output not in outputs:
-                raise ValidationFailed(f"unknown output {m.output!r}; the model has {', '.join(sorted(outputs))}",
+                raise InputValidationError(f"unknown output {m.output!r}; the model has {', '.join(sorted(outputs))}",
                                        field=f"measurements[{i}].output")
             if m.t < exp.t0:
-                raise ValidationFailed(f"before the experiment starts (t0={exp.t0:g})", field=f"measurements[{i}].t")
+                raise InputValidationError(f"before the experiment starts (t0={exp.t0:g})",
+                                           field=f"measurements[{i}].t")
         seen = store.existing_measurement_keys(session, exp.pk, (m.t for m in body.measurements))
         rows = []
         for m in body.measurements:

@@ -9,7 +9,7 @@ from ..deps import ReadAuth, SessionDep
 from ..errors import error_responses
 from ..schemas import ModelPublic, ModelVersionPublic, ModelVersionsPublic, VersionError
 
-router = APIRouter(prefix="/model", tags=["model"])
+router = APIRouter(prefix="/model", tags=["model"], responses=error_responses(422))
 
 
 @router.get("", response_model=ModelPublic, responses=error_responses(401))
@@ -31,7 +31,7 @@ def list_versions(principal: ReadAuth, session: SessionDep) -> ModelVersionsPubl
     data = []
     for mv in store.list_model_versions(session, study.id):
         errors = []
-        for _, revision, status, body in history.get(mv.version, []):
+        for revision, status, body in history.get(mv.version, []):
             body = body if isinstance(body, dict) else {}
             errors.append(VersionError(revision=revision, status=status, objective=_num(body.get("objective")),
                                        nrmse_total=_num(body.get("nrmse_total"))))

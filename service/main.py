@@ -1,0 +1,97 @@
+"""The app factory ``create_app(settings)`` and ``run_server(settings)``."""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import AsyncIterator
+from contextlib import asynccontextmanager
+
+from fastapi import FastAPI
+
+from .admin import ensure_study
+from .compute import ComputeExecutor, default_config
+from .db import make_engine, make_sessionmaker, run_migrations
+from .errors import install_error_handlers
+from .logs import configure_logging
+from .metrics import Metrics
+from .middleware import BodyLimitMiddleware, RequestLogMiddleware
+from .routes import estimate, experiments, health, measurements, model, study
+from .settings import Settings, is_loopback
+from .worker import Worker
+
+__all__ = ["create_app", "run_server"]
+
+log = logging.getLogger("igbt.service")
+
+DESCRIPTION = """Online re-identification of bioprocess ODE models (identifiability-guided bound tightening).
+
+Post cultivations and measurements as they arrive; workers re-identify the model in the background;
+`GET /estimate?min_revision=R&wait=S` returns parameters, uncertainty and predicted trajectories.
+Every error is `{"error": {"type", "message", "field"}}`. Authenticate with `Authorization: Bearer <key>`
+or `X-API-Key: <key>`; a key sees only its own study."""
+
+TAGS = [
+    {"name": "experiments", "description": "Cultivations: initial state, inputs (feeds), constants."},
+    {"name": "measurements", "description": "Durable, idempotent ingest of measured outputs."},
+    {"name": "estimate", "description": "The current estimate (long-poll) and predictions."},
+    {"name": "model", "description": "The study's model and its versions."},
+    {"name": "study", "description": "The caller's study and its API keys."},
+    {"name": "health", "description": "Liveness, readiness, Prometheus metrics."},
+]
+
+
+def create_app(settings: Settings | None = None) -> FastAPI:
+    """The FastAPI app: migrates the database, wires routers, middleware and error handlers, and
+    (``settings.inprocess_worker``) runs a worker thread while the app is served."""
+    settings = settings or Settings()
+    if settings.no_auth and not is_loopback(settings.host):  # Settings also refuses this
+        raise ValueError("no_auth is refused unless host is a loopback address")
+    configure_logging(settings.log_level)
+    engine = make_engine(settings.database_url)
+    if settings.run_migrations:
+        run_migrations(engine)
+    read_sessions, write_sessions = make_sessionmaker(engine)
+    metrics = Metrics()
+
+    @asynccontextmanager
+    async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        if settings.inprocess_worker:
+            app.state.worker = Worker(settings, engine=engine, metrics=metrics)
+            app.state.worker.start()
+        try:
+            yield
+        finally:
+            if app.state.worker is not None:
+                app.state.worker.stop()
+                app.state.worker = None
+            app.state.predictor.shutdown()
+            engine.dispose()
+
+    app = FastAPI(title="igbt", version="0.1.0", description=DESCRIPTION, openapi_tags=TAGS, lifespan=lifespan)
+    app.state.settings = settings
+    app.state.engine = engine
+    app.state.read_sessions = read_sessions
+    app.state.write_sessions = write_sessions
+    app.state.metrics = metrics
+    app.state.worker = None
+    app.state.predictor = ComputeExecutor(settings.compute_isolation)
+    app.state.default_study_id = (
+        ensure_study(write_sessions, settings.default_study_name, default_config()) if settings.no_auth else None
+    )
+    install_error_handlers(app)
+    for module in (experiments, measurements, estimate, model, study, health):
+        app.include_router(module.router)
+    app.add_middleware(BodyLimitMiddleware, max_bytes=settings.max_body_bytes)
+    app.add_middleware(RequestLogMiddleware, metrics=metrics)
+    return app
+
+
+def run_server(settings: Settings | None = None) -> None:
+    """Serve the API with uvicorn on ``settings.host:settings.port`` (``igbt serve``)."""
+    import uvicorn
+
+    settings = settings or Settings()
+    app = create_app(settings)
+    log.info("serving", extra={"host": settings.host, "port": settings.port, "no_auth": settings.no_auth})
+    uvicorn.run(app, host=settings.host, port=settings.port, log_config=None, access_log=False,
+                timeout_graceful_shutdown=10)

@@ -1,0 +1,30 @@
+"""Alembic: the migrated schema equals the ORM metadata; upgrading twice is a no-op."""
+
+from __future__ import annotations
+
+from alembic.autogenerate import compare_metadata
+from alembic.migration import MigrationContext
+from sqlalchemy import inspect
+
+from service.db import make_engine, run_migrations
+from service.models import Base
+
+
+def test_migrations_match_models_and_are_idempotent(database_url: str) -> None:
+    engine = make_engine(database_url)
+    try:
+        run_migrations(engine)
+        run_migrations(engine)
+        with engine.connect() as conn:
+            diff = compare_metadata(MigrationContext.configure(conn), Base.metadata)
+            assert diff == []
+            assert MigrationContext.configure(conn).get_current_revision() == "0001"
+        tables = set(inspect(engine).get_table_names())
+        assert {"studies", "api_keys", "experiments", "experiment_inputs", "measurements", "idempotency_records",
+                "model_versions", "estimates", "jobs", "online_state"} <= tables
+        if engine.dialect.name == "sqlite":
+            with engine.connect() as conn:
+                assert conn.exec_driver_sql("PRAGMA journal_mode").scalar() == "wal"
+                assert conn.exec_driver_sql("PRAGMA busy_timeout").scalar() == 30000
+    finally:
+        engine.dispose()
