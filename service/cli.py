@@ -267,6 +267,72 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
     return 0
 
 
+# ----------------------------------------------------------------------------- service
+def _settings(args: argparse.Namespace, **extra: Any) -> Any:
+    from .settings import Settings
+
+    values: dict[str, Any] = {}
+    if getattr(args, "database", None):
+        values["database_url"] = args.database
+    for name in ("host", "port"):
+        if getattr(args, name, None) is not None:
+            values[name] = getattr(args, name)
+    values.update(extra)
+    return Settings(**values)
+
+
+def _cmd_serve(args: argparse.Namespace) -> int:
+    from .main import run_server
+    from .settings import is_loopback
+
+    if args.no_auth and not is_loopback(args.host or "127.0.0.1"):
+        print(
+            f"igbt: error: --no-auth is refused unless --host is a loopback address (got {args.host})", file=sys.stderr
+        )
+        return 2
+    extra: dict[str, Any] = {"no_auth": args.no_auth}
+    if args.no_worker:
+        extra["inprocess_worker"] = False
+    run_server(_settings(args, **extra))
+    return 0
+
+
+def _cmd_worker(args: argparse.Namespace) -> int:
+    from .worker import run_worker
+
+    run_worker(_settings(args))
+    return 0
+
+
+def _cmd_admin(args: argparse.Namespace) -> int:
+    from .admin import create_key, create_study
+
+    settings = _settings(args)
+    if args.action == "create-study":
+        config: Any = None
+        if args.config:
+            path = Path(args.config)
+            config = json.loads(path.read_text() if path.exists() else args.config)
+        study_id = create_study(settings, args.name, config)
+        _print({"study_id": study_id, "name": args.name}, args.json, lambda d: d["study_id"])
+        return 0
+    secret = create_key(settings, args.study, args.role, args.label or "")
+    _print({"study_id": args.study, "role": args.role, "secret": secret}, args.json, lambda d: d["secret"])
+    return 0
+
+
+def _cmd_demo(args: argparse.Namespace) -> int:
+    from .demo import run_demo
+
+    return run_demo(
+        port=args.port,
+        database=args.database,
+        speed=args.speed,
+        until_done=args.until_done,
+        dataset=Path(args.dataset) if args.dataset else None,
+    )
+
+
 # ----------------------------------------------------------------------------- main
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="igbt", description=__doc__)
@@ -321,6 +387,37 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-matched", action="store_true", help="skip the equal-N_eval comparison")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=_cmd_reproduce)
+
+    p = sub.add_parser("serve", help="run the API (with an in-process worker) on HOST:PORT")
+    p.add_argument("--host", default=None, help="default 127.0.0.1 (IGBT_HOST)")
+    p.add_argument("--port", type=int, default=None, help="default 8000 (IGBT_PORT)")
+    p.add_argument("--database", default=None, help="SQLAlchemy URL (IGBT_DATABASE_URL), default sqlite:///./igbt.db")
+    p.add_argument("--no-auth", action="store_true", help="dev mode: one default study, no keys (loopback only)")
+    p.add_argument("--no-worker", action="store_true", help="do not start the in-process worker")
+    p.set_defaults(func=_cmd_serve)
+
+    p = sub.add_parser("worker", help="run a re-identification worker against the database")
+    p.add_argument("--database", default=None)
+    p.set_defaults(func=_cmd_worker)
+
+    p = sub.add_parser("admin", help="create studies and API keys")
+    p.add_argument("action", choices=["create-study", "create-key"])
+    p.add_argument("--database", default=None)
+    p.add_argument("--name", default="study", help="(create-study) study name")
+    p.add_argument("--config", default=None, help="(create-study) StudyConfig JSON or a file holding it")
+    p.add_argument("--study", default=None, help="(create-key) study id")
+    p.add_argument("--role", default="write", choices=["read", "write", "admin"])
+    p.add_argument("--label", default=None)
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=_cmd_admin)
+
+    p = sub.add_parser("demo", help="the main job: service on SQLite + the case study streaming in, live estimates")
+    p.add_argument("--port", type=int, default=8000)
+    p.add_argument("--database", default=None, help="default: a fresh sqlite:///./igbt-demo.db")
+    p.add_argument("--speed", type=float, default=3600.0, help="times faster than real time (3600: 1 h per s)")
+    p.add_argument("--until-done", action="store_true", help="exit 0 once the final estimate has been shown")
+    p.add_argument("--dataset", default=None, help="a dataset directory instead of the case study")
+    p.set_defaults(func=_cmd_demo)
     return parser
 
 
