@@ -354,11 +354,21 @@ def reidentify(
         starts.append(prev)
     if ranking.feasible.any():
         starts.append(np.log10(state.cache.samples[int(np.argmin(ranking.phi))]))
-    n_lhs = max(config.n_ref - len(starts), 1 if not starts else 0)
+    if state.previous_x is None:
+        n_lhs = max(config.n_ref - len(starts), 1 if not starts else 0)  # cold: the full multi-start
+    else:
+        n_lhs = 1 if config.n_ref > len(starts) else 0  # warm: one fresh exploration start per update
     if n_lhs:
         starts.extend(lhs_starts(n_lhs, lo, hi, rng))
     tracker = Tracker()
-    runs = [local_refine(problem, s, lo, hi, tracker, max_nfev=config.max_nfev) for s in starts[: max(config.n_ref, 1)]]
+    warm = state.previous_x is not None
+    # a warm start converges in a few iterations; the exploration starts (best cached sample, LHS in
+    # the new box) get a fifth of the budget each — one that finds a lower Φ becomes the next warm start
+    explore_nfev = max(10, config.max_nfev // 5) if warm else config.max_nfev
+    runs = [
+        local_refine(problem, s, lo, hi, tracker, max_nfev=config.max_nfev if k == 0 else explore_nfev)
+        for k, s in enumerate(starts[: max(config.n_ref, 1)])
+    ]
     best = min(runs, key=lambda r: r.phi)
     x = best.x
     timings["refinement_s"] = time.perf_counter() - t0

@@ -121,6 +121,30 @@ def _cmd_bench(args: argparse.Namespace) -> int:
         data["identifiability"] = bench_identifiability()
         _print(data, args.json, human)
         return 0
+    if args.what == "service":
+        from .bench import bench_service
+
+        data = bench_service(clients=args.clients, requests=args.requests, cold_points=args.cold_points)
+
+        def human_service(d: dict[str, Any]) -> str:
+            i, w, c = d["ingest"], d["warm_update"], d["cold_reidentification"]
+            gap = d["objective_relative_gap_warm_minus_cold"]
+            return "\n".join(
+                [
+                    f"ingest, {i['clients']} concurrent clients × {i['requests_per_client']} posts over loopback:",
+                    f"  p50 {i['p50_ms']:.1f} ms   p90 {i['p90_ms']:.1f} ms   p99 {i['p99_ms']:.1f} ms"
+                    f"   max {i['max_ms']:.1f} ms",
+                    f"POST → updated estimate while streaming the case study ({w['points']} points):",
+                    f"  warm median {w['median_s']:.3f} s (compute {w['compute_median_s']:.3f} s),"
+                    f" p90 {w['p90_s']:.3f} s",
+                    f"  cold full re-identification per point: median {c['median_s']:.3f} s ({c['points']} points)",
+                    f"  speedup {d['speedup_warm_vs_cold']:.1f} ×; Φ warm vs cold: median relative gap"
+                    f" {gap['median']:+.2e}, worst {gap['max']:+.2e}",
+                ]
+            )
+
+        _print(data, args.json, human_service)
+        return 0
     print(f"unknown benchmark {args.what!r}", file=sys.stderr)
     return 2
 
@@ -350,7 +374,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_identifiability)
 
     p = sub.add_parser("bench", help="benchmarks (figures with a baseline measured in the same run)")
-    p.add_argument("what", choices=["simulate"])
+    p.add_argument("what", choices=["simulate", "service"])
+    p.add_argument("--clients", type=int, default=50, help="(service) concurrent ingest clients")
+    p.add_argument("--requests", type=int, default=20, help="(service) posts per ingest client")
+    p.add_argument("--cold-points", type=int, default=8, help="(service) points re-identified cold")
     p.add_argument("--samples", type=int, default=1000)
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--seed", type=int, default=0)

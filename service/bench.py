@@ -1,0 +1,185 @@
+"""``igbt bench service``: ingest latency under concurrency and warm vs cold re-identification.
+
+* **ingest**: ``clients`` concurrent HTTP clients over loopback each post ``requests`` small
+  measurement batches (3 values) to their own experiment of one study, while the in-process
+  worker re-identifies; latency of each ``POST …/measurements`` until its 202 (data durable).
+* **warm update**: the case study's AV1 and AV2 streamed point by point into a second study;
+  for each point the time from the POST to ``GET /estimate?min_revision=R`` returning the
+  estimate of that revision (cached screening re-ranked, warm-started multi-start).
+* **cold baseline** (same run): a full re-identification per point from scratch (new LHS
+  screening, LHS multi-start, no warm start) on the same data, in-process, without HTTP.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import os
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import httpx
+import numpy as np
+
+__all__ = ["bench_service"]
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def _percentiles(values: list[float]) -> dict[str, float]:
+    a = np.asarray(values) * 1e3
+    return {
+        "p50_ms": float(np.percentile(a, 50)),
+        "p90_ms": float(np.percentile(a, 90)),
+        "p99_ms": float(np.percentile(a, 99)),
+        "max_ms": float(a.max()),
+        "n": int(a.size),
+    }
+
+
+async def _ingest(url: str, key: str, clients: int, requests: int) -> list[float]:
+    headers = {"Authorization": f"Bearer {key}"}
+    limits = httpx.Limits(max_connections=clients, max_keepalive_connections=clients)
+    async with httpx.AsyncClient(base_url=url, headers=headers, timeout=60.0, limits=limits) as http:
+        for c in range(clients):
+            body = {
+                "id": f"ing{c}",
+                "role": "validate",
+                "initial_state": {"c_S": 10.0, "c_X": 1.0, "c_P": 0.0, "V": 1.0},
+                "t_end": 1000.0,
+            }
+            r = await http.post("/experiments", json=body)
+            r.raise_for_status()
+        latencies: list[float] = []
+        rng = np.random.default_rng(0)
+        values = rng.uniform(0.1, 10.0, size=(clients, requests, 3))
+
+        async def one(c: int) -> None:
+            for k in range(requests):
+                ms = [
+                    {"t": float(k + 1), "output": o, "value": float(values[c, k, j])}
+                    for j, o in enumerate(("c_S", "c_X", "c_P"))
+                ]
+                t0 = time.perf_counter()
+                r = await http.post(f"/experiments/ing{c}/measurements", json={"measurements": ms})
+                latencies.append(time.perf_counter() - t0)
+                if r.status_code != 202:
+                    raise RuntimeError(f"ingest failed: {r.status_code} {r.text}")
+
+        await asyncio.gather(*(one(c) for c in range(clients)))
+    return latencies
+
+
+def bench_service(clients: int = 50, requests: int = 20, cold_points: int = 8, n_sim: int = 500) -> dict[str, Any]:
+    from igbt_core import casestudy as cs
+    from igbt_core.online import StudyConfig, reidentify
+    from igbt_core.problem import Measurement
+
+    from .admin import create_key, create_study
+    from .settings import Settings
+
+    tmp = Path(tempfile.mkdtemp(prefix="igbt-bench-"))
+    db = f"sqlite:///{tmp}/bench.db"
+    settings = Settings(database_url=db)
+    config = {"model": "fedbatch", "n_sim": n_sim, "n_ref": 5, "seed": 0}
+    ingest_study = create_study(settings, "ingest", config)
+    stream_study = create_study(settings, "stream", config)
+    ingest_key = create_key(settings, ingest_study, "write")
+    stream_key = create_key(settings, stream_study, "write")
+    port = _free_port()
+    url = f"http://127.0.0.1:{port}"
+    env = {
+        **os.environ,
+        "IGBT_DATABASE_URL": db,
+        "IGBT_HOST": "127.0.0.1",
+        "IGBT_PORT": str(port),
+        "IGBT_LOG_LEVEL": "WARNING",
+        "IGBT_LONG_POLL_MAX_SECONDS": "120",
+    }
+    log = (tmp / "server.log").open("wb")
+    proc = subprocess.Popen([sys.executable, "-m", "service"], env=env, stdout=log, stderr=subprocess.STDOUT)
+    try:
+        deadline = time.monotonic() + 120
+        while True:
+            try:
+                if httpx.get(f"{url}/readyz", timeout=2).status_code == 200:
+                    break
+            except httpx.HTTPError:
+                pass
+            if time.monotonic() > deadline or proc.poll() is not None:
+                raise RuntimeError(f"service did not start; see {tmp / 'server.log'}")
+            time.sleep(0.3)
+
+        # ---- ingest latency
+        latencies = asyncio.run(_ingest(url, ingest_key, clients, requests))
+        ingest = _percentiles(latencies)
+
+        # ---- warm updates while streaming the case study
+        data = cs.load_data("noisy")
+        exps = cs.experiments()
+        points = sorted((float(t), e, i) for e in ("AV1", "AV2") for i, t in enumerate(data[e]["t"]))
+        warm, warm_compute, warm_phi = [], [], []
+        with httpx.Client(base_url=url, headers={"Authorization": f"Bearer {stream_key}"}, timeout=150.0) as http:
+            for exp in exps:
+                body = exp.to_json()
+                body.pop("t_out")
+                http.post("/experiments", json=body).raise_for_status()
+            http.get("/estimate", params={"min_revision": 3, "wait": 120})  # the experiments' revisions
+            for t, eid, i in points:
+                ms = [{"t": t, "output": o, "value": float(data[eid][o][i])} for o in cs.OUTPUTS]
+                t0 = time.perf_counter()
+                rev = http.post(f"/experiments/{eid}/measurements", json={"measurements": ms}).json()["revision"]
+                est = http.get("/estimate", params={"min_revision": rev, "wait": 120}).json()
+                warm.append(time.perf_counter() - t0)
+                warm_compute.append(float((est.get("timings") or {}).get("total_s", np.nan)))
+                warm_phi.append(est.get("objective"))
+    finally:
+        proc.terminate()
+        try:
+            proc.wait(timeout=20)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+        log.close()
+
+    # ---- cold baseline: full re-identification from scratch per point (same config, in-process)
+    cfg = StudyConfig.from_json(config)
+    idx = np.unique(np.linspace(len(points) // 4, len(points) - 1, cold_points).astype(int))
+    cold, gaps = [], []
+    for k in idx:
+        meas = []
+        for t, eid, i in points[: k + 1]:
+            meas += [Measurement(eid, t, o, float(data[eid][o][i])) for o in cs.OUTPUTS]
+        t0 = time.perf_counter()
+        body, _ = reidentify(cfg, exps, meas, None)
+        cold.append(time.perf_counter() - t0)
+        if body.get("objective") is not None and warm_phi[k] is not None:
+            gaps.append((warm_phi[k] - body["objective"]) / body["objective"])
+    warm_med = float(np.median(warm[2:]))  # the first updates include the first screening
+    cold_med = float(np.median(cold))
+    return {
+        "ingest": {"clients": clients, "requests_per_client": requests, **ingest},
+        "warm_update": {
+            "median_s": warm_med,
+            "p90_s": float(np.percentile(warm[2:], 90)),
+            "compute_median_s": float(np.nanmedian(warm_compute[2:])),
+            "points": len(warm),
+            "first_update_s": float(warm[0]),
+        },
+        "cold_reidentification": {"median_s": cold_med, "points": len(cold)},
+        "speedup_warm_vs_cold": cold_med / warm_med,
+        "objective_relative_gap_warm_minus_cold": {
+            "median": float(np.median(gaps)) if gaps else None,
+            "max": float(np.max(gaps)) if gaps else None,
+        },
+        "final_objective": warm_phi[-1],
+        "config": config,
+        "database": "sqlite (WAL, synchronous=FULL)",
+    }
