@@ -438,6 +438,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=_cmd_admin)
 
+    from igbt_client import replay as _replay
+
+    p = sub.add_parser("replay", help="stream a dataset directory into a running service in accelerated time")
+    _replay.add_arguments(p)
+    p.set_defaults(func=_replay.run)
+
     p = sub.add_parser("demo", help="the main job: service on SQLite + the case study streaming in, live estimates")
     p.add_argument("--port", type=int, default=8000)
     p.add_argument("--database", default=None, help="default: a fresh sqlite:///./igbt-demo.db")

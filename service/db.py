@@ -8,6 +8,7 @@ transactions lock the study row (``SELECT … FOR UPDATE``) to serialise per-stu
 
 from __future__ import annotations
 
+import threading
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -65,10 +66,31 @@ def make_sessionmaker(engine: Engine) -> tuple[sessionmaker[Session], sessionmak
     return read, write
 
 
+_SQLITE_WRITE_LOCKS: dict[str, threading.RLock] = {}
+_LOCKS_GUARD = threading.Lock()
+
+
+def _write_lock(factory: sessionmaker[Session]) -> threading.RLock | None:
+    """One in-process lock per SQLite database: writers of this process queue on it in order,
+    instead of polling SQLite's file lock (its busy handler sleeps up to 100 ms between tries,
+    which is what made the ingest latency tail long under concurrent posts)."""
+    bind = factory.kw.get("bind")
+    if bind is None or bind.dialect.name != "sqlite":
+        return None
+    key = str(bind.url)
+    with _LOCKS_GUARD:
+        return _SQLITE_WRITE_LOCKS.setdefault(key, threading.RLock())
+
+
 @contextmanager
 def write_session(factory: sessionmaker[Session]) -> Iterator[Session]:
     """A session whose transaction commits on success and rolls back on any exception."""
-    with factory() as session, session.begin():
+    lock = _write_lock(factory)
+    if lock is None:
+        with factory() as session, session.begin():
+            yield session
+        return
+    with lock, factory() as session, session.begin():
         yield session
 
 

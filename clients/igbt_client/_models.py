@@ -1,0 +1,250 @@
+"""Typed responses (pydantic). Every model allows extra fields, so a newer server never breaks an
+older client; the fields below are the documented contract (``docs/api.md``)."""
+
+from __future__ import annotations
+
+from datetime import datetime
+from typing import TYPE_CHECKING, Any
+
+from pydantic import BaseModel, ConfigDict, Field
+
+from . import _convert
+
+if TYPE_CHECKING:
+    import numpy
+    import pandas
+
+__all__ = [
+    "ApiKey", "Diagnostics", "Estimate", "Experiment", "ExperimentList", "InputHistory", "InputsVersion", "Job",
+    "Measurement", "MeasurementAck", "MeasurementList", "MeasurementRecord", "Model", "ModelVersion",
+    "ModelVersionList", "ParameterEstimate", "Prediction", "Study", "VersionError",
+]
+
+Inputs = dict[str, list[list[float]]]
+Trajectories = dict[str, dict[str, list[float | None]]]
+
+
+class BaseResponse(BaseModel):
+    model_config = ConfigDict(extra="allow", populate_by_name=True)
+
+
+# ----------------------------------------------------------------------------------- experiments
+class Experiment(BaseResponse):
+    """A cultivation as stored: the body it was created with plus bookkeeping."""
+
+    id: str
+    role: str = "fit"
+    initial_state: dict[str, float] = Field(default_factory=dict)
+    inputs: Inputs = Field(default_factory=dict)
+    constants: dict[str, float] = Field(default_factory=dict)
+    t0: float = 0.0
+    t_end: float
+    t_out: list[float] = Field(default_factory=list)
+    description: str = ""
+    n_measurements: int = 0
+    t_latest: float | None = None
+    inputs_version: int = 1
+    created_at: datetime | None = None
+    updated_at: datetime | None = None
+
+
+class ExperimentList(BaseResponse):
+    data: list[Experiment]
+    count: int
+
+
+class InputsVersion(BaseResponse):
+    """One version of an experiment's inputs; ``t_locked``: the latest measurement time then."""
+
+    seq: int
+    inputs: Inputs
+    t_locked: float | None = None
+    revision: int
+    created_at: datetime | None = None
+
+
+class InputHistory(BaseResponse):
+    experiment_id: str
+    current: Inputs
+    history: list[InputsVersion]
+
+
+# ---------------------------------------------------------------------------------- measurements
+class Measurement(BaseModel):
+    """One measured output at time ``t`` (h); ``sigma`` (> 0) overrides the noise model."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    t: float
+    output: str
+    value: float
+    sigma: float | None = None
+
+
+class MeasurementRecord(BaseResponse):
+    """A stored measurement and the data revision that added it."""
+
+    t: float
+    output: str
+    value: float
+    sigma: float | None = None
+    revision: int
+
+
+class MeasurementList(BaseResponse):
+    experiment_id: str
+    data: list[MeasurementRecord]
+    count: int
+
+
+class MeasurementAck(BaseResponse):
+    """The 202 answer: the study's data ``revision`` after the post, new and duplicate counts.
+    ``replayed``: the server answered from its idempotency record (an earlier attempt was stored)."""
+
+    revision: int
+    accepted: int
+    duplicates: int
+    replayed: bool = False
+
+
+# -------------------------------------------------------------------------------------- estimate
+class ParameterEstimate(BaseResponse):
+    """One parameter: value, 95 % CI, prior and tightened bounds, the outputs it is identifiable from."""
+
+    value: float | None = None
+    ci95: list[float | None] | None = None
+    prior_bounds: list[float | None] | None = None
+    tightened_bounds: list[float | None] | None = None
+    identifiable_from: list[str] | None = None
+
+
+class Job(BaseResponse):
+    id: int
+    status: str
+    requested_revision: int
+    started_revision: int | None = None
+    attempts: int = 0
+    error: str | None = None
+
+
+class Estimate(BaseResponse):
+    """The current estimate. ``status``: ``pending`` (none yet), ``ok``, ``insufficient_data`` or
+    ``failed`` (``error`` says why); ``revision``: the data revision it reflects."""
+
+    revision: int | None = None
+    data_revision: int = 0
+    status: str
+    model_version: int
+    stale: bool = False
+    parameters: dict[str, ParameterEstimate] = Field(default_factory=dict)
+    objective: float | None = None
+    nrmse_total: float | None = None
+    nrmse: dict[str, dict[str, float | None]] = Field(default_factory=dict)
+    trajectories: Trajectories = Field(default_factory=dict)
+    n_eval: dict[str, Any] = Field(default_factory=dict)
+    timings: dict[str, Any] = Field(default_factory=dict)
+    seed: int | None = None
+    error: str | None = None
+    job: Job | None = None
+    created_at: datetime | None = None
+
+    @property
+    def ok(self) -> bool:
+        return self.status == "ok"
+
+    def parameter_values(self) -> dict[str, float | None]:
+        """``{parameter: value}``."""
+        return {name: p.value for name, p in self.parameters.items()}
+
+    def trajectory_arrays(self, experiment: str) -> dict[str, numpy.ndarray]:
+        """``{"t": (n,), "c_X": (n,), "c_X_lo": (n,), …}`` as float arrays (``null`` → NaN); needs numpy."""
+        return _convert.trajectory_arrays(self.trajectories, experiment)
+
+    def to_dataframe(self, experiment: str) -> pandas.DataFrame:
+        """The experiment's trajectories as a DataFrame indexed by ``t`` (h); needs pandas."""
+        return _convert.trajectory_dataframe(self.trajectories, experiment)
+
+
+class Prediction(BaseResponse):
+    """Trajectories with bands for hypothetical inputs, from estimate ``estimate_revision``."""
+
+    experiment_id: str
+    estimate_revision: int
+    model_version: int
+    t_end: float
+    trajectories: Trajectories
+
+    def trajectory_arrays(self, experiment: str | None = None) -> dict[str, numpy.ndarray]:
+        """As :meth:`Estimate.trajectory_arrays` (default: the predicted experiment)."""
+        return _convert.trajectory_arrays(self.trajectories, experiment or self.experiment_id)
+
+    def to_dataframe(self, experiment: str | None = None) -> pandas.DataFrame:
+        return _convert.trajectory_dataframe(self.trajectories, experiment or self.experiment_id)
+
+
+# ----------------------------------------------------------------------------------------- model
+class Model(BaseResponse):
+    """A model version: its ModelSpec JSON (``spec``) and provenance."""
+
+    version: int
+    content_hash: str = ""
+    parent_version: int | None = None
+    note: str = ""
+    created_at: datetime | None = None
+    spec: dict[str, Any] = Field(default_factory=dict)
+
+
+class VersionError(BaseResponse):
+    revision: int
+    status: str
+    objective: float | None = None
+    nrmse_total: float | None = None
+
+
+class ModelVersion(BaseResponse):
+    """A model version with its error history (one entry per estimated data revision)."""
+
+    version: int
+    content_hash: str = ""
+    parent_version: int | None = None
+    note: str = ""
+    created_at: datetime | None = None
+    current: bool = False
+    errors: list[VersionError] = Field(default_factory=list)
+
+
+class ModelVersionList(BaseResponse):
+    data: list[ModelVersion]
+    count: int
+
+
+class Diagnostics(BaseResponse):
+    """Is the model adequate? Where it fails, and the ranked candidate effects with evidence."""
+
+    adequate: bool | None = None
+    summary: str = ""
+    failures: list[dict[str, Any]] = Field(default_factory=list)
+    candidates: list[dict[str, Any]] = Field(default_factory=list)
+
+
+# ----------------------------------------------------------------------------------- study, keys
+class Study(BaseResponse):
+    """The caller's study; ``role``: the role of the key making the request."""
+
+    id: str
+    name: str
+    revision: int
+    model_version: int
+    created_at: datetime | None = None
+    role: str
+    config: dict[str, Any] = Field(default_factory=dict)
+
+
+class ApiKey(BaseResponse):
+    """A new key; ``secret`` is shown only in this answer."""
+
+    id: str
+    study_id: str
+    role: str
+    label: str = ""
+    secret: str

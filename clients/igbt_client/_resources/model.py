@@ -1,0 +1,63 @@
+"""``client.model``: the current model, its versions with their error history, adding an effect."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any
+
+from .._base_client import parse_response
+from .._models import Model, ModelVersionList
+from ._base import AsyncResource, SyncResource
+
+__all__ = ["AsyncModelResource", "ModelResource"]
+
+
+def _effect_body(effect: str | None, target: str | None, options: Mapping[str, Any] | None,
+                 custom: Mapping[str, Any] | None) -> dict[str, Any]:
+    if custom is not None:
+        if effect is not None or target is not None or options is not None:
+            raise ValueError("pass either effect=/target=/options= or custom=, not both")
+        return {"custom": dict(custom)}
+    if effect is None or target is None:
+        raise ValueError("add_effect needs effect= and target= (or custom={target, expression, parameters?, mode?})")
+    body: dict[str, Any] = {"effect": effect, "target": target}
+    if options is not None:
+        body["options"] = dict(options)
+    return body
+
+
+class ModelResource(SyncResource):
+    """The study's model (a ModelSpec) and its versions."""
+
+    def get(self) -> Model:
+        """``GET /model``: the current version with its spec."""
+        return parse_response(Model, self._client.request("GET", "/model"))
+
+    def versions(self) -> ModelVersionList:
+        """``GET /model/versions``: every version, each with its error history."""
+        return parse_response(ModelVersionList, self._client.request("GET", "/model/versions"))
+
+    def add_effect(self, effect: str | None = None, target: str | None = None,
+                   options: Mapping[str, Any] | None = None, *, custom: Mapping[str, Any] | None = None) -> Model:
+        """``POST /model/effects``: a named effect on a target (``"haldane"``, ``"r_X"``) or a custom
+        term (``custom={"target", "expression", "parameters"?, "mode"?}``) → a new model version,
+        re-screened and refit. Not retried after the request was sent (a retry could add it twice)."""
+        body = _effect_body(effect, target, options, custom)
+        return parse_response(Model, self._client.request("POST", "/model/effects", json=body, idempotent=False))
+
+
+class AsyncModelResource(AsyncResource):
+    """The study's model (async): see :class:`ModelResource`."""
+
+    async def get(self) -> Model:
+        return parse_response(Model, await self._client.request("GET", "/model"))
+
+    async def versions(self) -> ModelVersionList:
+        return parse_response(ModelVersionList, await self._client.request("GET", "/model/versions"))
+
+    async def add_effect(self, effect: str | None = None, target: str | None = None,
+                         options: Mapping[str, Any] | None = None, *,
+                         custom: Mapping[str, Any] | None = None) -> Model:
+        body = _effect_body(effect, target, options, custom)
+        response = await self._client.request("POST", "/model/effects", json=body, idempotent=False)
+        return parse_response(Model, response)
