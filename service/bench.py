@@ -3,6 +3,8 @@
 * **ingest**: ``clients`` concurrent HTTP clients over loopback each post ``requests`` small
   measurement batches (3 values) to their own experiment of one study, while the in-process
   worker re-identifies; latency of each ``POST …/measurements`` until its 202 (data durable).
+  Open loop (every client posts every ``interval`` s, as instruments do) and closed loop (every
+  client posts again as soon as it is answered: the saturation throughput).
 * **warm update**: the case study's AV1 and AV2 streamed point by point into a second study;
   for each point the time from the POST to ``GET /estimate?min_revision=R`` returning the
   estimate of that revision (cached screening re-ranked, warm-started multi-start).
@@ -45,13 +47,18 @@ def _percentiles(values: list[float]) -> dict[str, float]:
     }
 
 
-async def _ingest(url: str, key: str, clients: int, requests: int) -> list[float]:
+async def _ingest(
+    url: str, key: str, clients: int, requests: int, interval: float | None, tag: str
+) -> tuple[list[float], float]:
+    """Latencies of every post and the wall time. ``interval``: seconds between one client's posts
+    (open loop, a lab's instruments); ``None``: each client posts again as soon as it is answered
+    (closed loop, saturation)."""
     headers = {"Authorization": f"Bearer {key}"}
     limits = httpx.Limits(max_connections=clients, max_keepalive_connections=clients)
     async with httpx.AsyncClient(base_url=url, headers=headers, timeout=60.0, limits=limits) as http:
         for c in range(clients):
             body = {
-                "id": f"ing{c}",
+                "id": f"{tag}{c}",
                 "role": "validate",
                 "initial_state": {"c_S": 10.0, "c_X": 1.0, "c_P": 0.0, "V": 1.0},
                 "t_end": 1000.0,
@@ -61,24 +68,32 @@ async def _ingest(url: str, key: str, clients: int, requests: int) -> list[float
         latencies: list[float] = []
         rng = np.random.default_rng(0)
         values = rng.uniform(0.1, 10.0, size=(clients, requests, 3))
+        offsets = rng.uniform(0.0, interval or 0.0, size=clients)
+        t_start = time.perf_counter()
 
         async def one(c: int) -> None:
             for k in range(requests):
+                if interval is not None:
+                    due = t_start + offsets[c] + k * interval
+                    await asyncio.sleep(max(0.0, due - time.perf_counter()))
                 ms = [
                     {"t": float(k + 1), "output": o, "value": float(values[c, k, j])}
                     for j, o in enumerate(("c_S", "c_X", "c_P"))
                 ]
                 t0 = time.perf_counter()
-                r = await http.post(f"/experiments/ing{c}/measurements", json={"measurements": ms})
+                r = await http.post(f"/experiments/{tag}{c}/measurements", json={"measurements": ms})
                 latencies.append(time.perf_counter() - t0)
                 if r.status_code != 202:
                     raise RuntimeError(f"ingest failed: {r.status_code} {r.text}")
 
         await asyncio.gather(*(one(c) for c in range(clients)))
-    return latencies
+        wall = time.perf_counter() - t_start
+    return latencies, wall
 
 
-def bench_service(clients: int = 50, requests: int = 20, cold_points: int = 8, n_sim: int = 500) -> dict[str, Any]:
+def bench_service(
+    clients: int = 50, requests: int = 20, cold_points: int = 8, n_sim: int = 500, interval: float = 1.0
+) -> dict[str, Any]:
     from igbt_core import casestudy as cs
     from igbt_core.online import StudyConfig, reidentify
     from igbt_core.problem import Measurement
@@ -118,9 +133,16 @@ def bench_service(clients: int = 50, requests: int = 20, cold_points: int = 8, n
                 raise RuntimeError(f"service did not start; see {tmp / 'server.log'}")
             time.sleep(0.3)
 
-        # ---- ingest latency
-        latencies = asyncio.run(_ingest(url, ingest_key, clients, requests))
-        ingest = _percentiles(latencies)
+        # ---- ingest latency: open loop (each client posts every `interval` s), then saturation
+        latencies, wall = asyncio.run(_ingest(url, ingest_key, clients, requests, interval, "open"))
+        ingest = {
+            **_percentiles(latencies),
+            "interval_s": interval,
+            "offered_per_s": clients / interval,
+            "achieved_per_s": len(latencies) / wall,
+        }
+        latencies, wall = asyncio.run(_ingest(url, ingest_key, clients, requests, None, "sat"))
+        saturation = {**_percentiles(latencies), "throughput_per_s": len(latencies) / wall}
 
         # ---- warm updates while streaming the case study
         data = cs.load_data("noisy")
@@ -166,6 +188,7 @@ def bench_service(clients: int = 50, requests: int = 20, cold_points: int = 8, n
     cold_med = float(np.median(cold))
     return {
         "ingest": {"clients": clients, "requests_per_client": requests, **ingest},
+        "ingest_saturation": {"clients": clients, "requests_per_client": requests, **saturation},
         "warm_update": {
             "median_s": warm_med,
             "p90_s": float(np.percentile(warm[2:], 90)),

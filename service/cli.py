@@ -124,16 +124,21 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     if args.what == "service":
         from .bench import bench_service
 
-        data = bench_service(clients=args.clients, requests=args.requests, cold_points=args.cold_points)
+        data = bench_service(clients=args.clients, requests=args.requests, cold_points=args.cold_points,
+                             interval=args.interval)
 
         def human_service(d: dict[str, Any]) -> str:
             i, w, c = d["ingest"], d["warm_update"], d["cold_reidentification"]
+            sat = d["ingest_saturation"]
             gap = d["objective_relative_gap_warm_minus_cold"]
             return "\n".join(
                 [
-                    f"ingest, {i['clients']} concurrent clients × {i['requests_per_client']} posts over loopback:",
+                    f"ingest, {i['clients']} concurrent clients × {i['requests_per_client']} posts over loopback,"
+                    f" each every {i['interval_s']:g} s ({i['offered_per_s']:.0f}/s offered):",
                     f"  p50 {i['p50_ms']:.1f} ms   p90 {i['p90_ms']:.1f} ms   p99 {i['p99_ms']:.1f} ms"
                     f"   max {i['max_ms']:.1f} ms",
+                    f"saturation (each client re-posts at once): {sat['throughput_per_s']:.0f} posts/s,"
+                    f" p50 {sat['p50_ms']:.0f} ms, p99 {sat['p99_ms']:.0f} ms",
                     f"POST → updated estimate while streaming the case study ({w['points']} points):",
                     f"  warm median {w['median_s']:.3f} s (compute {w['compute_median_s']:.3f} s),"
                     f" p90 {w['p90_s']:.3f} s",
@@ -378,6 +383,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--clients", type=int, default=50, help="(service) concurrent ingest clients")
     p.add_argument("--requests", type=int, default=20, help="(service) posts per ingest client")
     p.add_argument("--cold-points", type=int, default=8, help="(service) points re-identified cold")
+    p.add_argument("--interval", type=float, default=1.0, help="(service) seconds between one client's posts")
     p.add_argument("--samples", type=int, default=1000)
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--seed", type=int, default=0)

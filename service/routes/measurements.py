@@ -5,15 +5,16 @@ from __future__ import annotations
 import hashlib
 import json
 import time
-from typing import Annotated
+from typing import Annotated, Any
 
 from fastapi import APIRouter, Header, Query, Request, status
 from fastapi.responses import JSONResponse
+from sqlalchemy.orm import Session
 
 from .. import jobs, store
-from ..db import write_session
 from ..deps import MetricsDep, ReadAuth, SessionDep, SettingsDep, WriteAuth, WriterDep
 from ..errors import IdempotencyConflictError, InputValidationError, PayloadTooLargeError, error_responses
+from ..ingest import committer_for
 from ..schemas import MeasurementPublic, MeasurementsAccepted, MeasurementsCreate, MeasurementsPublic
 from ._common import experiment_or_404, spec_of, wake_worker
 
@@ -44,22 +45,22 @@ def post_measurements(experiment_id: str, body: MeasurementsCreate, principal: W
         raise PayloadTooLargeError(f"at most {limit} measurements per request; got {len(body.measurements)}",
                               field="measurements")
     fingerprint = _fingerprint(experiment_id, body) if idempotency_key else ""
-    with write_session(writer) as session:
+
+    def work(session: Session) -> tuple[dict[str, Any], int, dict[str, str], int]:
         study = store.lock_study(session, principal.study_id)
         if idempotency_key:
             record = store.get_idempotency(session, study.id, idempotency_key)
             if record is not None:
                 if record.request_sha256 != fingerprint:
                     raise IdempotencyConflictError("Idempotency-Key was used for a different request",
-                                              field="Idempotency-Key")
-                return JSONResponse(record.response, status_code=record.status_code,
-                                    headers={"Idempotent-Replayed": "true"})
+                                                   field="Idempotency-Key")
+                return record.response, record.status_code, {"Idempotent-Replayed": "true"}, 0
         exp = experiment_or_404(session, study.id, experiment_id)
         outputs = set(spec_of(session, study)["outputs"])
         for i, m in enumerate(body.measurements):
             if m.output not in outputs:
                 raise InputValidationError(f"unknown output {m.output!r}; the model has {', '.join(sorted(outputs))}",
-                                       field=f"measurements[{i}].output")
+                                           field=f"measurements[{i}].output")
             if m.t < exp.t0:
                 raise InputValidationError(f"before the experiment starts (t0={exp.t0:g})",
                                            field=f"measurements[{i}].t")
@@ -79,8 +80,14 @@ def post_measurements(experiment_id: str, body: MeasurementsCreate, principal: W
                                       duplicates=len(body.measurements) - len(rows)).model_dump()
         if idempotency_key:
             store.put_idempotency(session, study.id, idempotency_key, fingerprint, 202, answer)
+        return answer, 202, {}, len(rows)
+
+    # durable before the answer: the group's single commit (one fsync) covers this request
+    answer, code, headers, n_new = committer_for(writer).submit(work)
+    if headers:
+        return JSONResponse(answer, status_code=code, headers=headers)
     metrics.ingest_seconds.observe(time.perf_counter() - started)
-    if rows:
+    if n_new:
         wake_worker(request)
     return JSONResponse(answer, status_code=202)
 
