@@ -1,0 +1,144 @@
+"""``igbt bench improve``: rank every applicable effect for the pinned case study, against cold refits.
+
+Problem: the candidate model on AV1 + AV2 (noisy), CV as validation. The estimate handed to the
+ranking is the best of a seeded 10-start LHS multi-start over the prior box (not timed).
+
+* ``warm``: :func:`~igbt_core.improve.analyse_improvements` with its default budget, kernels
+  already compiled (median of ``repeats``).
+* ``cold``: the same in a fresh process with an empty kernel cache (``IGBT_CACHE_DIR``), so every
+  model variant's kernels are generated and compiled (the generic integrator stays cached).
+* baseline: what ranking costs without warm starts: the number of candidates × one cold refit of
+  a candidate — igbt's M1 (LHS starts over the full prior box, as many local runs as a candidate
+  refit gets) — timed on the first ``n_baseline`` candidates (median), kernels compiled; with the
+  library's default numba threading and, for a like-for-like comparison, single-threaded as the
+  ranking runs its single-sample simulations.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from typing import Any
+
+import numpy as np
+
+__all__ = ["bench_improve", "case_study_problem_with_validation", "reference_estimate"]
+
+TARGET_SECONDS = 60.0
+
+
+def case_study_problem_with_validation() -> Any:
+    """AV1 + AV2 fit data and the CV validation data of the pinned case study (noisy)."""
+    from ..casestudy import experiments, load_data
+    from ..models.builtin import fedbatch
+    from ..noise import NoiseModel
+    from ..problem import Problem, measurements_from_tables
+
+    return Problem(fedbatch(), experiments(), measurements_from_tables(load_data("noisy")), NoiseModel.case_study())
+
+
+def reference_estimate(problem: Any, seed: int = 0, n_starts: int = 10) -> np.ndarray:
+    """Best of ``n_starts`` seeded LHS local runs over the prior box (log10)."""
+    from ..refinement import Tracker, lhs_starts, local_refine
+
+    lo, hi = problem.log10_bounds()
+    runs = [
+        local_refine(problem, s, lo, hi, Tracker(), max_nfev=200)
+        for s in lhs_starts(n_starts, lo, hi, np.random.default_rng(seed))
+    ]
+    return np.asarray(min(runs, key=lambda r: r.phi).x)
+
+
+def _rank_once(seed: int) -> dict[str, Any]:
+    from ..improve import analyse_improvements
+
+    problem = case_study_problem_with_validation()
+    x = reference_estimate(problem, seed)
+    t0, c0 = time.perf_counter(), time.process_time()
+    result = analyse_improvements(problem, x, rng=np.random.default_rng(seed + 1))
+    seconds, cpu = time.perf_counter() - t0, time.process_time() - c0
+    return {
+        "seconds": seconds,
+        "cpu_seconds": cpu,
+        "n_candidates": len(result.candidates),
+        "baseline_objective": result.baseline.phi,
+        "ranking": [
+            {"effect": c.effect, "target": c.target, "delta_bic": c.delta_bic, "significant": c.significant}
+            for c in result.candidates
+        ],
+        "verdict": result.verdict,
+    }
+
+
+def _cold_in_subprocess(seed: int) -> dict[str, Any]:
+    with tempfile.TemporaryDirectory(prefix="igbt-bench-improve-") as tmp:
+        env = os.environ.copy()
+        env["IGBT_CACHE_DIR"] = tmp
+        code = (
+            f"import json; from igbt_core.benchmarks.improve import _rank_once; print(json.dumps(_rank_once({seed})))"
+        )
+        out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, check=True)
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def bench_improve(seed: int = 0, repeats: int = 3, n_baseline: int = 3, cold: bool = True) -> dict[str, Any]:
+    """Ranking time for the case study (warm median, cold kernels) against candidates × cold refits."""
+    from ..effects import EFFECTS
+    from ..improve import RefitBudget, _serial_numba, problem_for
+    from ..methods import identify, preset
+
+    warm_runs = [_rank_once(seed) for _ in range(repeats + 1)][1:]  # the first run only warms the caches
+    warm = float(np.median([r["seconds"] for r in warm_runs]))
+    cold_run = _cold_in_subprocess(seed) if cold else None
+
+    problem = case_study_problem_with_validation()
+    budget = RefitBudget()
+    pairs = [(e, t) for e in EFFECTS.values() for t in e.targets(problem.model)]
+    times, serial_times, phis = [], [], []
+    for k, (effect, target) in enumerate(pairs[:n_baseline]):
+        cand = problem_for(effect.apply(problem.model, target), problem)
+        cand.simulate(np.array(cand.model.upper_bounds), sensitivities=True)  # compile outside the timing
+        cfg = preset("M1", n_ref=budget.n_starts + 2, max_nfev=budget.max_nfev)
+        t0 = time.perf_counter()
+        res = identify(cand, cfg, np.random.default_rng(seed + 10 + k))
+        times.append(time.perf_counter() - t0)
+        with _serial_numba():
+            t0 = time.perf_counter()
+            identify(cand, cfg, np.random.default_rng(seed + 10 + k))
+            serial_times.append(time.perf_counter() - t0)
+        phis.append({"effect": effect.name, "target": target, "objective": float(res.objective)})
+    single = float(np.median(times))
+    single_serial = float(np.median(serial_times))
+    n = warm_runs[0]["n_candidates"]
+    ranked = {(r["effect"], r["target"]): r for r in warm_runs[0]["ranking"]}
+    return {
+        "n_candidates": n,
+        "warm_seconds_median": warm,
+        "warm_seconds": [r["seconds"] for r in warm_runs],
+        "warm_cpu_seconds_median": float(np.median([r["cpu_seconds"] for r in warm_runs])),
+        "cold_kernels_cpu_seconds": cold_run["cpu_seconds"] if cold_run else None,
+        "load_average_1min": os.getloadavg()[0],
+        "cold_kernels_seconds": cold_run["seconds"] if cold_run else None,
+        "baseline_single_cold_refit_seconds": single,
+        "baseline_seconds": single * n,
+        "speedup_warm": single * n / warm,
+        "baseline_single_cold_refit_serial_seconds": single_serial,
+        "baseline_serial_seconds": single_serial * n,
+        "speedup_warm_vs_serial_baseline": single_serial * n / warm,
+        "target_seconds": TARGET_SECONDS,
+        "meets_target": bool(warm <= TARGET_SECONDS and (cold_run is None or cold_run["seconds"] <= TARGET_SECONDS)),
+        "ranking_top3": warm_runs[0]["ranking"][:3],
+        "verdict": warm_runs[0]["verdict"],
+        "baseline_objective": warm_runs[0]["baseline_objective"],
+        "cold_refit_objectives": phis,
+        "warm_refit_delta_bic": {f"{e}({t})": ranked[(e, t)]["delta_bic"] for e, t in ranked},
+        "settings": {"seed": seed, "repeats": repeats, "n_baseline": n_baseline, "budget": budget.__dict__},
+    }
+
+
+if __name__ == "__main__":  # pragma: no cover
+    print(json.dumps(bench_improve(), indent=1))

@@ -1,0 +1,246 @@
+"""Effect library: neutral values give back the base model, Haldane contains the plant, errors name the field."""
+
+import json
+import math
+
+import numpy as np
+import pytest
+import sympy as sp
+
+from igbt_core.casestudy import case_study, experiments
+from igbt_core.effects import (
+    EFFECTS,
+    apply_effect,
+    apply_request,
+    custom_effect,
+    custom_term,
+    extend_experiments,
+    roles,
+)
+from igbt_core.models import ModelSpec, Parameter, SpecError, State, fedbatch, fedbatch_haldane
+from igbt_core.noise import NoiseModel
+from igbt_core.simulate import Experiment, simulate
+
+EXPECTED_TARGETS = {
+    "haldane": ["r_X"],  # r_P already has substrate inhibition
+    "contois": ["r_X"],
+    "product_inhibition": ["r_P"],  # r_X is already inhibited by c_P
+    "product_inhibition_exp": ["r_X", "r_P"],
+    "crowding": ["r_X"],
+    "lag": ["r_X"],
+    "maintenance": ["m_S"],
+    "death": ["m_X"],
+    "growth_associated_product": ["m_P"],
+}
+
+
+def _theta(spec, base_values):
+    return np.array([base_values.get(p.name, p.nominal) for p in spec.parameters], dtype=float)
+
+
+def test_registry_documents_at_least_eight_effects_with_their_targets():
+    spec = fedbatch()
+    assert len(EFFECTS) >= 8
+    for name, effect in EFFECTS.items():
+        assert effect.name == name and effect.description and effect.equation
+        assert effect.targets(spec) == EXPECTED_TARGETS[name], name
+        assert json.dumps(effect.to_json(spec))
+    assert roles(spec) == {"biomass": ["m_X"], "substrates": ["m_S"], "products": ["m_P"], "growth_rates": ["r_X"]}
+
+
+def test_neutral_values_reproduce_the_base_trajectories():
+    base = fedbatch()
+    values = dict(zip(base.parameter_names, case_study().plant_params, strict=True))
+    exps = experiments()
+    y0 = simulate(base, _theta(base, values), exps).y
+    noise = NoiseModel.case_study()
+    sigma = np.stack([noise.sigma(o, y0[..., j]) for j, o in enumerate(base.output_names)], axis=-1)
+    for name, effect in EFFECTS.items():
+        for target in effect.targets(base):
+            spec = effect.apply(base, target)
+            assert spec.effects == (f"{name}({target})",)
+            new = [p for p in spec.parameters if p.name not in base.parameter_names]
+            for p in new:
+                assert p.upper / p.lower >= 1e3, p  # log10-wide priors
+            if not effect.nested:
+                assert name == "contois" and all(p.nominal is None for p in new)
+                continue
+            for p in new:
+                assert p.nominal in (p.lower, p.upper), p  # switched off at a bound
+            res = simulate(spec, _theta(spec, values), extend_experiments(spec, exps))
+            assert res.feasible.all()
+            dev = np.nanmax(np.abs(res.y - y0) / sigma)
+            assert dev < 0.01, (name, target, dev)  # < 1 % of the measurement noise
+
+
+def test_haldane_on_growth_contains_the_plant_exactly():
+    spec = EFFECTS["haldane"].apply(fedbatch(), "r_X")
+    plant = fedbatch_haldane()
+    assert spec.parameter_names[-1] == "K_ISX"
+    a, b = spec.to_symbolic(), plant.to_symbolic()
+    k1, k2 = sp.Symbol("K_ISX", real=True), sp.Symbol("K_IS", real=True)
+    for fa, fb in zip(a.rhs, b.rhs, strict=True):
+        assert sp.simplify(fa.subs(k1, 10) - fb.subs(k2, 10)) == 0
+    theta = case_study().plant_params
+    ya = simulate(spec, np.r_[theta, 10.0], experiments()).y
+    yb = simulate(plant, theta, experiments()).y
+    np.testing.assert_allclose(ya, yb, rtol=1e-12, atol=1e-14)
+
+
+def test_haldane_of_production_and_effects_on_another_model():
+    """Any spec with the structure: a concentration-based chemostat with its own names."""
+    chemo = ModelSpec(
+        name="chemostat",
+        states=(State("Glc", "g/L"), State("X", "g/L"), State("Lac", "g/L")),
+        parameters=(
+            Parameter("mu_max", 1e-3, 2.0, "1/h"),
+            Parameter("K_s", 1e-3, 1e2, "g/L"),
+            Parameter("Y", 1e-2, 10.0),
+            Parameter("q_max", 1e-4, 1.0, "1/h"),
+            Parameter("K_q", 1e-3, 1e2, "g/L"),
+        ),
+        inputs=("D",),
+        constants={"Glc_in": 50.0},
+        rates={"mu": "mu_max*Glc/(K_s + Glc)", "q": "q_max*Glc/(K_q + Glc)"},
+        derivatives={"Glc": "D*(Glc_in - Glc) - Y*mu*X - q*X", "X": "(mu - D)*X", "Lac": "q*X - D*Lac"},
+        outputs={"c_Glc": "Glc", "c_X": "X", "c_Lac": "Lac"},
+    ).validate()
+    assert EFFECTS["haldane"].targets(chemo) == ["mu", "q"]  # growth and production
+    q = EFFECTS["haldane"].apply(chemo, "q")
+    glc, kq, ki = sp.symbols("Glc K_q K_ISq", real=True)
+    assert sp.simplify(q.rate_expressions()["q"] - sp.Symbol("q_max", real=True) * glc / (kq + glc + glc**2 / ki)) == 0
+    assert EFFECTS["death"].targets(chemo) == ["X"]
+    assert EFFECTS["maintenance"].targets(chemo) == ["Glc"]
+    assert EFFECTS["product_inhibition"].targets(chemo) == ["mu", "q"]
+    assert "Lac" in EFFECTS["product_inhibition"].apply(chemo, "mu").rates["mu"]
+    both = EFFECTS["contois"].apply(EFFECTS["maintenance"].apply(chemo, "Glc"), "mu")
+    assert both.effects == ("maintenance(Glc)", "contois(mu)")
+    assert "K_s" not in both.parameter_names and "K_q" in both.parameter_names  # replaced; q keeps its own
+    mu, x, kc = sp.symbols("mu_max X K_Cmu", real=True)
+    assert sp.simplify(both.rate_expressions()["mu"] - mu * glc / (kc * x + glc)) == 0
+    again = ModelSpec.from_json(json.dumps(both.to_json()))
+    assert again.content_hash() == both.content_hash()
+
+
+def test_fedbatch_effects_compose_and_roundtrip():
+    spec = EFFECTS["maintenance"].apply(EFFECTS["haldane"].apply(fedbatch(), "r_X"), "m_S", {"epsilon": 0.1})
+    assert spec.effects == ("haldane(r_X)", "maintenance(m_S; epsilon=0.1)")
+    assert spec.constants["eps_mS"] == 0.1
+    assert "c_S/(c_S + eps_mS)" in spec.derivatives["m_S"]  # the substrate-availability guard
+    assert ModelSpec.from_json(spec.to_json()).to_json() == spec.to_json()
+
+
+@pytest.mark.parametrize(
+    ("effect", "target", "options", "field"),
+    [
+        ("haldane", "r_P", None, "rates.r_P"),  # already has substrate inhibition
+        ("haldane", "c_S", None, "rates.c_S"),  # not a kinetic rate
+        ("haldane", "m_S", None, "target"),  # a state, not a rate
+        ("haldane", "r_X", {"substrate": "c_P"}, "options.substrate"),
+        ("haldane", "r_X", {"K_I": 3}, "options.K_I"),
+        ("haldane", "r_X", {"name": "K_SX"}, "options.name"),
+        ("haldane", "r_X", {"lower": 10.0, "upper": 1.0}, "options.upper"),
+        ("haldane", "r_X", {"nominal": 1e9}, "options.nominal"),
+        ("product_inhibition", "r_X", None, "rates.r_X"),  # already inhibited by c_P
+        ("product_inhibition", "r_P", {"product": "Z"}, "options.product"),
+        ("lag", "r_P", None, "rates.r_P"),  # not a growth rate
+        ("death", "m_S", None, "derivatives.m_S"),
+        ("death", "r_X", None, "target"),
+        ("maintenance", "m_X", None, "derivatives.m_X"),
+        ("maintenance", "m_P", None, "derivatives.m_P"),
+        ("maintenance", "V", None, "derivatives.V"),
+        ("maintenance", "m_S", {"biomass": "m_Q"}, "options.biomass"),
+        ("growth_associated_product", "m_S", None, "derivatives.m_S"),
+        ("nonsense", "r_X", None, "effect"),
+    ],
+)
+def test_bad_targets_and_options_raise_naming_the_field(effect, target, options, field):
+    with pytest.raises(SpecError) as err:
+        apply_effect(fedbatch(), effect, target, options)
+    assert err.value.field == field
+    assert str(err.value).startswith(field)
+
+
+def test_added_states_get_initial_values_from_the_spec_or_the_experiment():
+    spec = EFFECTS["lag"].apply(fedbatch(), "r_X")
+    assert spec.state_names[-1] == "a_X" and spec.constants["a_X_0"] == 0.0
+    exps = extend_experiments(spec, experiments())
+    assert all(e.initial_state["a_X"] == 0.0 for e in exps)
+    assert exps[0].initial_state["c_S"] == 27.0  # the rest untouched
+    pre = Experiment("pre", {"c_S": 5.0, "c_X": 1.0, "c_P": 0.0, "V": 1.0}, 10.0, (5.0, 10.0), constants={"a_X_0": 1.0})
+    assert extend_experiments(spec, [pre])[0].initial_state["a_X"] == 1.0  # a pre-adapted inoculum
+    half = EFFECTS["lag"].apply(fedbatch(), "r_X", {"initial": 0.5})
+    assert half.constants["a_X_0"] == 0.5
+    bare = ModelSpec.from_json({**spec.to_json(), "constants": {"c_S_in": 200.0}})
+    with pytest.raises(SpecError) as err:
+        extend_experiments(bare, experiments())
+    assert err.value.field == "initial_state.a_X"
+
+
+def test_custom_terms_add_to_derivatives_and_multiply_rates():
+    base = fedbatch()
+    spec = custom_term(base, "m_X", "- k_x*m_X", {"k_x": {"lower": 1e-6, "upper": 1.0, "nominal": 1e-6, "unit": "1/h"}})
+    assert spec.derivatives["m_X"] == "r_X*m_X + (- k_x*m_X)"
+    assert spec.effects == ("custom(derivatives.m_X: add - k_x*m_X)",)
+    rate = custom_term(base, "rates.r_X", "K_o/(K_o + c_P**2)", {"K_o": {"lower": 1e-2, "upper": 1e4}})
+    assert rate.rates["r_X"].endswith("*(K_o/(K_o + c_P**2))")
+    values = dict(zip(base.parameter_names, case_study().plant_params, strict=True))
+    y0 = simulate(base, _theta(base, values), experiments()).y
+    y1 = simulate(spec, _theta(spec, values), experiments()).y
+    assert np.nanmax(np.abs(y1 - y0)) < 1e-3
+    effect = custom_effect("m_X", "- k_x*m_X", {"k_x": {"lower": 1e-6, "upper": 1.0, "nominal": 1e-6}})
+    assert effect.targets(base) == ["m_X"] and effect.is_nested(base, effect.apply(base, "m_X"))
+    loud = custom_effect("m_X", "- k_x*m_X", {"k_x": {"lower": 1e-2, "upper": 1.0, "nominal": 0.5}})
+    assert not loud.is_nested(base, loud.apply(base, "m_X"))
+    body = {"custom": {"target": "m_S", "expression": "-k_y*m_X", "parameters": {"k_y": {"lower": 1e-6, "upper": 1}}}}
+    assert apply_request(base, body).parameter_names[-1] == "k_y"
+    assert apply_request(base, {"effect": "death", "target": "m_X"}).effects == ("death(m_X)",)
+
+
+@pytest.mark.parametrize(
+    ("expression", "params", "field"),
+    [
+        ("__import__('os').system('ls')", {}, "custom.expression"),
+        ("m_X.__class__", {}, "custom.expression"),
+        ("(lambda: 1)()", {}, "custom.expression"),
+        ("open('/etc/passwd')", {}, "custom.expression"),
+        ("[m_X]*10", {}, "custom.expression"),
+        ("k_x if m_X else 0", {"k_x": {"lower": 1e-3, "upper": 1.0}}, "custom.expression"),
+        ("2**10**10", {}, "custom.expression"),
+        ("exp(m_X, 2)", {}, "custom.expression"),
+        ("k_x*foo", {"k_x": {"lower": 1e-3, "upper": 1.0}}, "custom.expression"),
+        (
+            "-k_x*m_X",
+            {"k_x": {"lower": 1e-3, "upper": 1.0}, "k_y": {"lower": 1e-3, "upper": 1.0}},
+            "custom.parameters.k_y",
+        ),
+        ("-K_SX*m_X", {"K_SX": {"lower": 1e-3, "upper": 1.0}}, "custom.parameters.K_SX"),
+        ("-k_x*m_X", {"k_x": {"lower": 1.0, "upper": 1e-3}}, "custom.parameters.k_x.upper"),
+        ("-k_x*m_X", {"k_x": {"upper": 1.0}}, "custom.parameters.k_x.lower"),
+        ("-k_x*m_X", {"k_x": {"lower": 1e-3, "upper": 1.0, "code": "x"}}, "custom.parameters.k_x.code"),
+        ("x" * 3000, {}, "custom.expression"),
+    ],
+)
+def test_hostile_or_broken_custom_terms_are_rejected(expression, params, field):
+    with pytest.raises(SpecError) as err:
+        custom_term(fedbatch(), "m_X", expression, params)
+    assert err.value.field == field, err.value
+    assert str(err.value).startswith(field)
+
+
+def test_custom_term_targets_and_modes_are_checked():
+    for target, mode, field in (
+        ("Q", None, "custom.target"),
+        ("m_X", "replace", "custom.mode"),
+        (3, None, "custom.target"),
+    ):
+        with pytest.raises(SpecError) as err:
+            custom_term(fedbatch(), target, "-m_X", {}, mode=mode)
+        assert err.value.field == field
+    with pytest.raises(SpecError) as err:
+        apply_request(fedbatch(), {"custom": {"target": "m_X"}})
+    assert err.value.field == "custom.expression"
+    with pytest.raises(SpecError) as err:
+        apply_request(fedbatch(), {"effect": "death", "target": "m_X", "extra": 1})
+    assert err.value.field == "extra"
+    assert math.isfinite(len(EFFECTS))
