@@ -132,9 +132,17 @@ def identify(
     seed: int | None = None,
     keep_screening: bool = False,
 ) -> IdentificationResult:
-    """Run one identification (Algorithm 1 for M5–M6) and account for its evaluations."""
+    """Run one identification (Algorithm 1 for M5–M6) and account for its evaluations.
+
+    IG tightening uses ``m_id`` (outputs × parameters); when it is not given, it is computed
+    from the model (structural identifiability with unknown initial conditions).
+    """
     cfg = preset(method) if isinstance(method, str) else method
     t0 = time.perf_counter()
+    if cfg.tightening == "ig" and m_id is None:
+        from .identifiability import structural_identifiability
+
+        m_id = structural_identifiability(problem.model.to_symbolic(), rng=np.random.default_rng(0)).m_id
     start_counter = problem.counter.copy()
     lo, hi = problem.log10_bounds()
     box: TightenedBox | None = None

@@ -23,6 +23,7 @@ from typing import Any
 
 import numpy as np
 
+from .effects import extend_experiments
 from .identifiability import structural_identifiability
 from .metrics import nrmse
 from .models.builtin import fedbatch, get_builtin
@@ -274,6 +275,7 @@ def reidentify(
     t_start = time.perf_counter()
     timings: dict[str, float] = {}
     spec = config.model
+    experiments = extend_experiments(spec, experiments)  # initial values of states added by effects
     compiled = compile_model(spec)
     compiled.prefetch_sensitivities()
     if state is None or state.model_key != compiled.key:
@@ -450,6 +452,7 @@ def predict(
     x = np.log10(np.array(values, dtype=float))
     cov_raw = estimate.get("covariance_log10")
     cov = np.asarray(cov_raw, dtype=float) if cov_raw is not None else None
+    experiment = extend_experiments(spec, [experiment])[0]
     exp = experiment.with_t_out(list(t_grid)) if t_grid is not None else experiment
     if t_grid is not None:
         res = simulate(compiled, 10.0**x, prepare(compiled, [exp], spec.constants), sensitivities=cov is not None)

@@ -47,22 +47,29 @@ class CompiledModel:
     """
 
     def __init__(self, system: SymbolicSystem, key: str, module: ModuleType) -> None:
+        from ..simulate._kernel import Kernel
+        from ..simulate._signatures import SIG_JAC, SIG_OUT, SIG_RHS
+
         self.system = system
         self.key = key
-        self.rhs = module.rhs
-        self.jac = module.jac
-        self.out = module.out
+        self.rhs = Kernel(module.rhs, SIG_RHS)
+        self.jac = Kernel(module.jac, SIG_JAC)
+        self.out = Kernel(module.out, SIG_OUT)
         self.nonnegative = system.nonnegative
-        self._sens: ModuleType | None = None
+        self._sens: tuple[Any, Any, Any] | None = None
         self._sens_lock = threading.Lock()
         self._prefetch: threading.Thread | None = None
 
     def sensitivity_kernels(self) -> tuple[Any, Any, Any]:
         """(jacp, djac, dout), generated and compiled on first call (thread-safe)."""
+        from ..simulate._kernel import Kernel
+        from ..simulate._signatures import SIG_DJAC, SIG_DOUT, SIG_JACP
+
         with self._sens_lock:
             if self._sens is None:
-                self._sens = _load_part(self.system, self.key, "sens")
-            return self._sens.jacp, self._sens.djac, self._sens.dout
+                mod = _load_part(self.system, self.key, "sens")
+                self._sens = (Kernel(mod.jacp, SIG_JACP), Kernel(mod.djac, SIG_DJAC), Kernel(mod.dout, SIG_DOUT))
+            return self._sens
 
     def prefetch_sensitivities(self) -> None:
         """Start compiling the sensitivity kernels in the background (returns at once)."""

@@ -17,7 +17,7 @@ import numpy as np
 from ..models.codegen import CompiledModel, compile_system
 from ..models.spec import ModelSpec
 from .experiment import Experiment, initial_state_vector, segments
-from .rodas import STATUS, integrate_batch
+from .rodas import STATUS, integrate_batch, integrate_batch_serial
 
 __all__ = ["SimOptions", "SimulationResult", "PreparedExperiments", "prepare", "simulate", "compile_model", "STATUS"]
 
@@ -34,6 +34,7 @@ class SimOptions:
     neg_tol: float = 1e-6  # absolute tolerance below zero for non-negative states
     sens_error_control: bool = False  # also control the sensitivities' local error (slower; states control it well)
     fixed_step: float = 0.0  # > 0: constant steps, no error control (convergence-order tests only)
+    parallel_threshold: int = 8  # tasks (samples × experiments) from which both cores are used
 
     def __post_init__(self) -> None:
         for name in ("rtol", "atol", "neg_tol"):
@@ -101,11 +102,19 @@ class SimulationResult:
 _BY_SPEC: dict[str, CompiledModel] = {}
 
 
+_NULL: tuple[Any, Any, Any] | None = None
+
+
 def _null_kernels() -> tuple[Any, Any, Any]:
     """Placeholders for the sensitivity kernels in state-only runs (never called there)."""
-    from . import _null
+    global _NULL
+    if _NULL is None:
+        from . import _null
+        from ._kernel import Kernel
+        from ._signatures import SIG_DJAC, SIG_DOUT, SIG_JACP
 
-    return _null.jacp, _null.djac, _null.dout
+        _NULL = (Kernel(_null.jacp, SIG_JACP), Kernel(_null.djac, SIG_DJAC), Kernel(_null.dout, SIG_DOUT))
+    return _NULL
 
 
 def compile_model(model: ModelSpec | CompiledModel) -> CompiledModel:
@@ -213,8 +222,10 @@ def simulate(
     P_run = P.copy()
     P_run[bad_theta] = 1.0
     jacp, djac, dout = compiled.sensitivity_kernels() if sensitivities else _null_kernels()
+    # threads pay off only for batches (screening); single samples run serially
+    kernel = integrate_batch if n * ne >= opts.parallel_threshold else integrate_batch_serial
     with _NUMBA_LOCK:
-        integrate_batch(
+        kernel(
             compiled.rhs,
             compiled.jac,
             jacp,

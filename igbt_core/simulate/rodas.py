@@ -25,7 +25,7 @@ from numba import njit, prange, types
 
 from ._signatures import FT_DJAC, FT_DOUT, FT_JAC, FT_JACP, FT_OUT, FT_RHS
 
-__all__ = ["integrate_batch", "STATUS"]
+__all__ = ["integrate_batch", "integrate_batch_serial", "STATUS"]
 
 #: status codes of one (sample, experiment) task
 STATUS = {
@@ -535,3 +535,8 @@ def integrate_batch(  # type: ignore[no-untyped-def]
         status[i, e] = st
         steps[i, e, 0] = acc
         steps[i, e, 1] = rej
+
+
+#: the same integrator without threads: small batches (a local optimiser's single samples) avoid the
+#: thread-pool start-up and, on a busy machine, the cost of waiting for a second core
+integrate_batch_serial = njit(_SIG_BATCH, cache=True, nogil=True)(integrate_batch.py_func)
