@@ -121,11 +121,18 @@ def _cmd_bench(args: argparse.Namespace) -> int:
         data["identifiability"] = bench_identifiability()
         _print(data, args.json, human)
         return 0
+    if args.what == "improve":
+        from igbt_core.benchmarks.improve import bench_improve
+
+        data = bench_improve(repeats=args.repeats)
+        _print(data, args.json, lambda d: json.dumps(d, indent=1, default=str))
+        return 0
     if args.what == "service":
         from .bench import bench_service
 
-        data = bench_service(clients=args.clients, requests=args.requests, cold_points=args.cold_points,
-                             interval=args.interval)
+        data = bench_service(
+            clients=args.clients, requests=args.requests, cold_points=args.cold_points, interval=args.interval
+        )
 
         def human_service(d: dict[str, Any]) -> str:
             i, w, c = d["ingest"], d["warm_update"], d["cold_reidentification"]
@@ -296,6 +303,46 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
     return 0
 
 
+# ----------------------------------------------------------------------------- model improvement
+def _cmd_diagnose(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from igbt_core.dataset import load_dataset
+    from igbt_core.improve import fit_and_report
+    from igbt_core.noise import NoiseModel
+
+    spec = _load_model(args.model)
+    ds = load_dataset(args.dataset)
+    noise = NoiseModel.from_dict(json.loads(Path(args.noise).read_text())) if args.noise else NoiseModel.case_study()
+    report = fit_and_report(
+        spec,
+        ds.experiments,
+        ds.measurements,
+        noise,
+        rng=np.random.default_rng(args.seed),
+        n_sim=args.nsim,
+        n_ref=args.nref,
+    )
+
+    def human(d: dict[str, Any]) -> str:
+        lines = [d.get("summary", ""), ""]
+        for f in d.get("failures", [])[:8]:
+            lines.append(f"  ✗ {f.get('text') or f.get('description') or f}")
+        lines.append("")
+        lines.append("candidate effects (best first):")
+        for c in d.get("candidates", [])[:8]:
+            lines.append(
+                f"  {c['effect']:<24} on {c['target']:<6} ΔΦ {c['delta_objective']:+9.2f}  ΔBIC {c['delta_bic']:+8.2f}"
+                f"  LR p {c['lr_p_value'] if c['lr_p_value'] is not None else float('nan'):.2g}"
+            )
+        if d.get("recommendation"):
+            lines += ["", str(d["recommendation"])]
+        return "\n".join(lines)
+
+    _print(report, args.json, human)
+    return 0
+
+
 # ----------------------------------------------------------------------------- service
 def _settings(args: argparse.Namespace, **extra: Any) -> Any:
     from .settings import Settings
@@ -379,7 +426,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_identifiability)
 
     p = sub.add_parser("bench", help="benchmarks (figures with a baseline measured in the same run)")
-    p.add_argument("what", choices=["simulate", "service"])
+    p.add_argument("what", choices=["simulate", "service", "improve"])
     p.add_argument("--clients", type=int, default=50, help="(service) concurrent ingest clients")
     p.add_argument("--requests", type=int, default=20, help="(service) posts per ingest client")
     p.add_argument("--cold-points", type=int, default=8, help="(service) points re-identified cold")
@@ -420,6 +467,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-matched", action="store_true", help="skip the equal-N_eval comparison")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=_cmd_reproduce)
+
+    p = sub.add_parser("diagnose", help="where the model fails and which effect is missing, for a dataset")
+    p.add_argument("dataset", help="a dataset directory (experiments.json + measurements.csv)")
+    p.add_argument("--model", default="fedbatch", help="built-in name or spec JSON file")
+    p.add_argument("--noise", default=None, help="noise model JSON {a: {...}, b: {...}} (default: Table II)")
+    p.add_argument("--nsim", type=int, default=500)
+    p.add_argument("--nref", type=int, default=5)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=_cmd_diagnose)
 
     p = sub.add_parser("serve", help="run the API (with an in-process worker) on HOST:PORT")
     p.add_argument("--host", default=None, help="default 127.0.0.1 (IGBT_HOST)")
