@@ -326,7 +326,7 @@ def reidentify(
     for exp in problem.fit_experiments:
         original = next(e for e in experiments if e.id == exp.id)
         state.cache.update_experiment(
-            compiled, original.with_t_out(dense_grid(original).tolist()), constants=dict(spec.constants)
+            compiled, original.with_t_out(dense_grid(original).tolist()), constants=dict(spec.constants), spec=spec
         )
     new_sims = (state.cache.simulations - before) // max(state.cache.n, 1)
     ranking = state.cache.rank(problem)

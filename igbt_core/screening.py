@@ -11,9 +11,11 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
 import pickle
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -25,6 +27,8 @@ from .simulate.experiment import Experiment
 from .tightening import TightenedBox, ig_tightening, joint_elites, joint_tightening, output_elites
 
 __all__ = ["ScreeningCache", "Ranking", "screen", "tighten", "experiment_signature"]
+
+_dask_clients: dict[str, Any] = {}  # IGBT_DASK_SCHEDULER address -> distributed.Client
 
 
 def experiment_signature(experiment: Experiment) -> str:
@@ -92,6 +96,7 @@ class ScreeningCache:
         constants: dict[str, float] | None = None,
         options: SimOptions | None = None,
         force: bool = False,
+        spec: Any = None,
     ) -> bool:
         """(Re)simulate one experiment if it is new, its inputs changed or its grid grew.
 
@@ -106,12 +111,21 @@ class ScreeningCache:
             if np.all(np.isin(grid, known)):
                 return False
             grid = np.union1d(grid, known)
-        res = simulate(
-            model, self.samples, [experiment.with_t_out(grid.tolist())], options=options, constants=constants
-        )
+        exp = experiment.with_t_out(grid.tolist())
+        scheduler = os.environ.get("IGBT_DASK_SCHEDULER")
+        if scheduler and spec is not None and options is None:
+            # offload: chunks of samples on the Dask cluster; identical numbers to one local batch
+            from .engine import dask_client, screen_distributed
+
+            client = _dask_clients.get(scheduler) or _dask_clients.setdefault(scheduler, dask_client(scheduler))
+            n_workers = max(len(client.scheduler_info().get("workers", {})), 1)
+            y, status = screen_distributed(spec, [exp], self.samples, chunks=2 * n_workers, client=client)
+        else:
+            res = simulate(model, self.samples, [exp], options=options, constants=constants)
+            y, status = res.y, res.status
         self.grids[experiment.id] = grid
-        self.y[experiment.id] = res.y[:, 0, : grid.size, :].copy()
-        self.status[experiment.id] = res.status[:, 0].copy()
+        self.y[experiment.id] = y[:, 0, : grid.size, :].copy()
+        self.status[experiment.id] = status[:, 0].copy()
         self.signatures[experiment.id] = sig
         self.simulations += self.n
         return True
