@@ -1,6 +1,8 @@
 # igbt deployment: PostgreSQL, the API, and re-identification workers.
 #   docker compose up --build      (API on http://127.0.0.1:8000)
-#   docker compose exec api igbt admin create-study ...   (once the CLI ships)
+#   docker compose exec api igbt admin create-study --name lab1
+#   docker compose --profile dask up --build   (+ a Dask scheduler and workers; the service's
+#                                               screening is offloaded to them)
 name: igbt
 
 x-igbt-env: &igbt-env
@@ -57,6 +59,8 @@ services:
     environment:
       <<: *igbt-env
       IGBT_COMPUTE_ISOLATION: process
+      # set to tcp://dask-scheduler:8786 with the dask profile (empty: compute locally)
+      IGBT_DASK_SCHEDULER: ${IGBT_DASK_SCHEDULER:-}
     volumes:
       - numba-cache:/var/cache/igbt
     depends_on:
@@ -68,6 +72,32 @@ services:
       replicas: 2
     healthcheck:
       disable: true
+    restart: unless-stopped
+
+  dask-scheduler:
+    profiles: ["dask"]
+    image: igbt:latest
+    command: ["dask", "scheduler", "--host", "0.0.0.0", "--port", "8786", "--dashboard-address", ":8787"]
+    ports:
+      - "127.0.0.1:8787:8787"
+    healthcheck:
+      test: ["CMD", "python", "-c", "import socket; socket.create_connection(('127.0.0.1', 8786), 2)"]
+      interval: 5s
+      timeout: 3s
+      retries: 20
+    restart: unless-stopped
+
+  dask-worker:
+    profiles: ["dask"]
+    image: igbt:latest
+    command: ["dask", "worker", "tcp://dask-scheduler:8786", "--nthreads", "1", "--nworkers", "2"]
+    volumes:
+      - numba-cache:/var/cache/igbt
+    depends_on:
+      dask-scheduler:
+        condition: service_healthy
+    deploy:
+      replicas: 2
     restart: unless-stopped
 
 volumes:
