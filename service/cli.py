@@ -121,6 +121,25 @@ def _cmd_bench(args: argparse.Namespace) -> int:
         data["identifiability"] = bench_identifiability()
         _print(data, args.json, human)
         return 0
+    if args.what == "scaling":
+        from igbt_core.benchmarks.scaling import bench_scaling
+
+        data = bench_scaling(runs=args.runs)
+
+        def human_scaling(d: dict[str, Any]) -> str:
+            return "\n".join(
+                [
+                    f"{d['runs']} × {d['method']} (N_sim {d['n_sim']}) identifications of the case study:",
+                    f"  in-process serial  {d['serial_seconds']:7.2f} s  (mean task {d['mean_task_seconds']:.3f} s)",
+                    f"  Dask, 1 worker     {d['dask_1_worker_seconds']:7.2f} s",
+                    f"  Dask, 2 workers    {d['dask_2_workers_seconds']:7.2f} s   speedup {d['speedup_2_vs_1']:.2f} ×",
+                    f"  per-task overhead  {d['per_task_overhead_ms']:7.2f} ms;"
+                    f" identical to serial: {d['identical_to_serial_1w'] and d['identical_to_serial_2w']}",
+                ]
+            )
+
+        _print(data, args.json, human_scaling)
+        return 0
     if args.what == "improve":
         from igbt_core.benchmarks.improve import bench_improve
 
@@ -426,7 +445,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_identifiability)
 
     p = sub.add_parser("bench", help="benchmarks (figures with a baseline measured in the same run)")
-    p.add_argument("what", choices=["simulate", "service", "improve"])
+    p.add_argument("what", choices=["simulate", "service", "improve", "scaling"])
+    p.add_argument("--runs", type=int, default=20, help="(scaling) Monte-Carlo runs per configuration")
     p.add_argument("--clients", type=int, default=50, help="(service) concurrent ingest clients")
     p.add_argument("--requests", type=int, default=20, help="(service) posts per ingest client")
     p.add_argument("--cold-points", type=int, default=8, help="(service) points re-identified cold")
