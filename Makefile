@@ -6,7 +6,7 @@ PY := $(VENV)/bin/python
 export NUMBA_CACHE_DIR ?= $(CURDIR)/.cache/numba
 export IGBT_CACHE_DIR ?= $(CURDIR)/.cache/igbt
 
-.PHONY: install test lint demo bench clean
+.PHONY: install test lint demo bench clean browser
 
 $(VENV)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -16,11 +16,18 @@ $(VENV)/.installed: pyproject.toml
 
 install: $(VENV)/.installed
 
+# Debian's Chromium for the dashboard's browser tests (never a downloaded browser); without it
+# (not root, no apt) those tests skip with that reason — except under CI, where they fail.
+browser:
+	@command -v chromium >/dev/null || { [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null \
+	  && apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium; } \
+	  || echo "chromium is not installed: the dashboard's browser tests will skip"
+
 lint: install
 	$(VENV)/bin/ruff check igbt_core service clients tests
 	$(VENV)/bin/mypy igbt_core service clients
 
-test: lint
+test: lint browser
 	$(PY) -m pytest -q
 
 demo: install

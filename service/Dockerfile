@@ -17,7 +17,7 @@ COPY pyproject.toml README.md ./
 RUN pip install --upgrade pip \
  && pip install "numpy>=1.26" "scipy>=1.11" "sympy>=1.12" "numba>=0.59" "fastapi>=0.110" "uvicorn>=0.29" \
         "pydantic>=2.6" "pydantic-settings>=2.2" "httpx>=0.27" "sqlalchemy>=2.0" "alembic>=1.13" \
-        "psycopg[binary]>=3.1" "prometheus-client>=0.20" "rich>=13" "matplotlib>=3.8" "dask[distributed]>=2024.1"
+        "psycopg[binary]>=3.1" "prometheus-client>=0.20" "rich>=13" "matplotlib>=3.8" "dask[distributed]>=2024.1" "plotly>=6"
 
 COPY igbt_core ./igbt_core
 COPY service ./service

@@ -151,7 +151,7 @@ def run_demo(
     try:
         _wait_ready(url, proc)
         console.print(f"API docs: {url}/docs · OpenAPI: {url}/openapi.json · estimate: {url}/estimate")
-        console.print(f"dashboard: {url}/  (no API key needed in this loopback demo)")
+        console.print(f"dashboard: {url}/  (open it in a browser; no API key needed in this loopback demo)")
         bodies, groups = measurement_groups(dataset)
         console.print(
             f"streaming {sum(len(g[2]) for g in groups)} measurements of {len(bodies)} cultivations at"
