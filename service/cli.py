@@ -521,7 +521,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=_cmd_admin)
 
-    from igbt_client import replay as _replay
+    import igbt_client.replay as _replay
 
     p = sub.add_parser("replay", help="stream a dataset directory into a running service in accelerated time")
     _replay.add_arguments(p)

@@ -1,8 +1,8 @@
 """The boundary to the numerics: ``igbt_core.online`` (guarded import), study configs, and the
 functions workers run in an isolated executor.
 
-Everything passed to :func:`run_reidentify` and :func:`run_predict` is plain JSON/bytes so the
-call can cross a process boundary; nothing here runs in a request thread.
+Everything passed to :func:`run_reidentify`, :func:`run_diagnose` and :func:`run_predict` is plain
+JSON/bytes so the call can cross a process boundary; nothing here runs in a request thread.
 """
 
 from __future__ import annotations
@@ -28,8 +28,8 @@ from igbt_core.simulate import Experiment
 
 __all__ = [
     "ComputeExecutor", "ComputeUnavailableError", "FallbackConfig", "build_config", "config_from_json",
-    "config_to_json", "default_config", "jsonable", "online_available", "online_module", "run_predict",
-    "run_reidentify",
+    "config_to_json", "default_config", "jsonable", "online_available", "online_module", "run_diagnose",
+    "run_predict", "run_reidentify",
 ]
 
 ONLINE_MODULE = "igbt_core.online"
@@ -229,6 +229,34 @@ def run_reidentify(config_json: Mapping[str, Any], spec_json: Mapping[str, Any],
             prev = None
     body, new_state = online.reidentify(config, exps, meas, prev)
     return jsonable(body), new_state.to_bytes()
+
+
+def run_diagnose(config_json: Mapping[str, Any], spec_json: Mapping[str, Any],
+                 experiments: Sequence[Mapping[str, Any]], measurements: Sequence[Sequence[Any]],
+                 parameters: Mapping[str, float | None], seed: Sequence[int]) -> dict[str, Any]:
+    """Diagnose an estimate and rank candidate effects: ``igbt_core.improve.improvement_report``
+    over the study's experiments (fit and validation; states added by effects filled in) at the
+    estimate's parameter values ``{name: value}``, seeded with ``seed``. Returns the JSON-safe report."""
+    from igbt_core.diagnostics import validation_problem
+    from igbt_core.effects import extend_experiments
+    from igbt_core.improve import improvement_report
+    from igbt_core.problem import Measurement, Problem
+
+    _, config = _config(config_json, spec_json)
+    spec = config.model
+    exps = extend_experiments(spec, [_experiment(e) for e in experiments])
+    meas = [Measurement(experiment_id=m[0], t=float(m[1]), output=m[2], value=float(m[3]),
+                        sigma=None if m[4] is None else float(m[4])) for m in measurements]
+    values = [parameters.get(n) for n in spec.parameter_names]
+    missing = [n for n, v in zip(spec.parameter_names, values, strict=True)
+               if not isinstance(v, int | float) or not math.isfinite(v) or v <= 0]
+    if missing:
+        raise ValueError(f"estimate: no usable value for parameter {missing[0]!r}")
+    problem = Problem(spec, exps, meas, config.noise)
+    x = np.log10(np.array(values, dtype=float))
+    report = improvement_report(problem, x, rng=np.random.default_rng(list(seed)),
+                                validation_problem=validation_problem(problem))
+    return dict(jsonable(report))
 
 
 def run_predict(config_json: Mapping[str, Any], spec_json: Mapping[str, Any], estimate: Mapping[str, Any],

@@ -1,11 +1,14 @@
 """The job queue, stored in the database.
 
-A job asks "re-identify study S". At most one job per study is *queued* (a partial unique index);
-new data update the queued job's ``requested_revision`` instead of adding another (coalescing), and
-a job reads the newest revision when it starts. A study never has two *running* jobs. Claims
-carry a random token (fencing): a worker whose claim was taken away cannot complete the job.
-Running jobs heartbeat; a claim without heartbeat for ``stale_seconds`` is re-queued (or fails
-after ``max_attempts``).
+A job asks "re-identify study S" (kind ``reidentify``) or "diagnose the latest estimate of study S"
+(kind ``diagnose``, :mod:`igbt_core.improve`). At most one job per study and kind is *queued* (a
+partial unique index); new data update the queued job's ``requested_revision`` instead of adding
+another (coalescing), and a job reads the newest revision (estimate) when it starts. A study never
+runs two jobs of the same kind at once, and a diagnose job is claimable only while no
+re-identification of its study is queued or running (re-identification has priority, and a
+diagnosis always reads the freshest estimate). Claims carry a random token (fencing): a worker
+whose claim was taken away cannot complete the job. Running jobs heartbeat; a claim without
+heartbeat for ``stale_seconds`` is re-queued (or fails after ``max_attempts``).
 
 States: queued → running → done | failed | superseded (a newer queued job covers it).
 """
@@ -17,15 +20,19 @@ from dataclasses import dataclass
 from datetime import datetime, timedelta
 from typing import Any
 
-from sqlalchemy import and_, exists, select, text, update
+from sqlalchemy import and_, exists, or_, select, text, update
 from sqlalchemy.orm import Session, aliased
 
 from .models import Job, Study, utcnow
 
 __all__ = [
-    "ClaimedJob", "claim", "complete", "enqueue", "fail", "heartbeat", "release", "requeue_stale",
-    "set_started_revision",
+    "DIAGNOSE", "KINDS", "REIDENTIFY", "ClaimedJob", "active_jobs", "claim", "complete", "enqueue", "fail",
+    "heartbeat", "release", "requeue_stale", "set_started_revision",
 ]
+
+REIDENTIFY = "reidentify"
+DIAGNOSE = "diagnose"
+KINDS = (REIDENTIFY, DIAGNOSE)
 
 
 @dataclass(frozen=True)
@@ -35,40 +42,58 @@ class ClaimedJob:
     token: str
     attempts: int
     requested_revision: int
+    kind: str = REIDENTIFY
 
 
-def enqueue(session: Session, study_id: str, revision: int) -> int:
-    """Ask for a re-identification of ``study_id`` at ``revision`` (coalesced); returns the job pk.
+def enqueue(session: Session, study_id: str, revision: int, kind: str = REIDENTIFY) -> int:
+    """Ask for a job of ``kind`` for ``study_id`` at ``revision`` (coalesced per study and kind);
+    returns the job pk. For ``diagnose`` the revision is that of the estimate to diagnose.
 
     Call inside the transaction that holds the study lock (see ``store.lock_study``).
     """
+    if kind not in KINDS:
+        raise ValueError(f"kind must be one of {KINDS}")
     job = session.scalars(
-        select(Job).where(Job.study_id == study_id, Job.status == "queued").with_for_update()
+        select(Job).where(Job.study_id == study_id, Job.kind == kind, Job.status == "queued").with_for_update()
     ).first()
     if job is not None:
         job.requested_revision = max(job.requested_revision, revision)
         session.flush()
         return job.pk
-    job = Job(study_id=study_id, kind="reidentify", status="queued", requested_revision=revision, attempts=0,
+    job = Job(study_id=study_id, kind=kind, status="queued", requested_revision=revision, attempts=0,
               available_at=utcnow())
     session.add(job)
     session.flush()
     return job.pk
 
 
+def active_jobs(session: Session, study_id: str, kind: str) -> list[Job]:
+    """The queued and running jobs of ``kind`` for the study (at most one of each)."""
+    return list(session.scalars(
+        select(Job).where(Job.study_id == study_id, Job.kind == kind, Job.status.in_(("queued", "running")))
+        .order_by(Job.pk)
+    ).all())
+
+
 def _claimable(now: datetime):  # type: ignore[no-untyped-def]
     running = aliased(Job)
+    reid = aliased(Job)
     return (
         select(Job.pk)
         .where(Job.status == "queued", Job.available_at <= now,
-               ~exists().where(and_(running.study_id == Job.study_id, running.status == "running")))
+               ~exists().where(and_(running.study_id == Job.study_id, running.kind == Job.kind,
+                                    running.status == "running")),
+               or_(Job.kind == REIDENTIFY,
+                   ~exists().where(and_(reid.study_id == Job.study_id, reid.kind == REIDENTIFY,
+                                        reid.status.in_(("queued", "running"))))))
         .order_by(Job.available_at, Job.pk)
         .limit(1)
     )
 
 
 def claim(session: Session, worker_id: str, *, now: datetime | None = None) -> ClaimedJob | None:
-    """Claim the oldest available job of a study with no running job; ``None`` if there is none.
+    """Claim the oldest available job whose study runs no job of its kind (and, for ``diagnose``,
+    has no re-identification queued or running); ``None`` if there is none.
 
     PostgreSQL: ``SELECT … FOR UPDATE SKIP LOCKED``; SQLite: one atomic ``UPDATE … WHERE
     status='queued'`` inside the ``BEGIN IMMEDIATE`` transaction.
@@ -89,8 +114,10 @@ def claim(session: Session, worker_id: str, *, now: datetime | None = None) -> C
         )
         if pk is None:
             return None
-    row = session.execute(select(Job.study_id, Job.attempts, Job.requested_revision).where(Job.pk == pk)).one()
-    return ClaimedJob(pk=int(pk), study_id=row[0], token=token, attempts=int(row[1]), requested_revision=int(row[2]))
+    row = session.execute(
+        select(Job.study_id, Job.attempts, Job.requested_revision, Job.kind).where(Job.pk == pk)).one()
+    return ClaimedJob(pk=int(pk), study_id=row[0], token=token, attempts=int(row[1]), requested_revision=int(row[2]),
+                      kind=str(row[3]))
 
 
 def heartbeat(session: Session, job: ClaimedJob, *, now: datetime | None = None) -> bool:
@@ -107,8 +134,8 @@ def set_started_revision(session: Session, job: ClaimedJob, revision: int) -> No
 
 
 def complete(session: Session, job: ClaimedJob, revision: int) -> bool:
-    """Mark done (fenced by the claim token). A queued job that asks for nothing newer than
-    ``revision`` is superseded. ``False``: the claim was lost — roll back the caller's writes."""
+    """Mark done (fenced by the claim token). A queued job of the same kind that asks for nothing
+    newer than ``revision`` is superseded. ``False``: the claim was lost — roll back the caller's writes."""
     now = utcnow()
     res = session.execute(
         update(Job).where(Job.pk == job.pk, Job.claim_token == job.token, Job.status == "running")
@@ -117,25 +144,27 @@ def complete(session: Session, job: ClaimedJob, revision: int) -> bool:
     if not res.rowcount:  # type: ignore[attr-defined]
         return False
     session.execute(
-        update(Job).where(Job.study_id == job.study_id, Job.status == "queued", Job.requested_revision <= revision)
+        update(Job).where(Job.study_id == job.study_id, Job.kind == job.kind, Job.status == "queued",
+                          Job.requested_revision <= revision)
         .values(status="superseded", finished_at=now)
     )
     return True
 
 
-def _queued_exists(session: Session, study_id: str, other_than: int) -> bool:
+def _queued_exists(session: Session, study_id: str, kind: str, other_than: int) -> bool:
     return session.scalar(
-        select(Job.pk).where(Job.study_id == study_id, Job.status == "queued", Job.pk != other_than).limit(1)
+        select(Job.pk).where(Job.study_id == study_id, Job.kind == kind, Job.status == "queued",
+                             Job.pk != other_than).limit(1)
     ) is not None
 
 
-def _retry_or_fail(session: Session, pk: int, study_id: str, attempts: int, error: str, *, max_attempts: int,
-                   backoff_seconds: float) -> str:
+def _retry_or_fail(session: Session, pk: int, study_id: str, kind: str, attempts: int, error: str, *,
+                   max_attempts: int, backoff_seconds: float) -> str:
     now = utcnow()
     values: dict[str, Any]
     if attempts >= max_attempts:
         status, values = "failed", {"finished_at": now}
-    elif _queued_exists(session, study_id, pk):
+    elif _queued_exists(session, study_id, kind, pk):
         status, values = "superseded", {"finished_at": now}
     else:
         delay = backoff_seconds * 2 ** max(attempts - 1, 0)
@@ -154,7 +183,7 @@ def fail(session: Session, job: ClaimedJob, error: str, *, max_attempts: int, ba
     )
     if owned is None:
         return "lost"
-    return _retry_or_fail(session, job.pk, job.study_id, job.attempts, error, max_attempts=max_attempts,
+    return _retry_or_fail(session, job.pk, job.study_id, job.kind, job.attempts, error, max_attempts=max_attempts,
                           backoff_seconds=backoff_seconds)
 
 
@@ -166,7 +195,7 @@ def release(session: Session, job: ClaimedJob) -> str:
     )
     if owned is None:
         return "lost"
-    if _queued_exists(session, job.study_id, job.pk):
+    if _queued_exists(session, job.study_id, job.kind, job.pk):
         session.execute(update(Job).where(Job.pk == job.pk).values(status="superseded", finished_at=utcnow()))
         return "superseded"
     session.execute(update(Job).where(Job.pk == job.pk).values(
@@ -175,26 +204,26 @@ def release(session: Session, job: ClaimedJob) -> str:
 
 
 def requeue_stale(session: Session, *, stale_seconds: float, max_attempts: int,
-                  now: datetime | None = None) -> list[tuple[int, str, str, int | None]]:
+                  now: datetime | None = None) -> list[tuple[int, str, str, int | None, str]]:
     """Recover claims whose heartbeat is older than ``stale_seconds`` (a crashed worker).
 
-    Returns ``(job pk, study id, new status, revision)`` for each recovered job.
+    Returns ``(job pk, study id, new status, revision, kind)`` for each recovered job.
     """
     cutoff = (now or utcnow()) - timedelta(seconds=stale_seconds)
     stale = (Job.status == "running", Job.heartbeat_at < cutoff)
-    out: list[tuple[int, str, str, int | None]] = []
+    out: list[tuple[int, str, str, int | None, str]] = []
     for pk, study_id in session.execute(select(Job.pk, Job.study_id).where(*stale)).all():
         _lock_study(session, study_id)  # lock order everywhere: study, then its jobs
         row = session.execute(
-            select(Job.attempts, Job.started_revision, Job.requested_revision).where(Job.pk == pk, *stale)
+            select(Job.attempts, Job.started_revision, Job.requested_revision, Job.kind).where(Job.pk == pk, *stale)
             .with_for_update()
         ).first()
         if row is None:
             continue
-        attempts, started, requested = row
-        status = _retry_or_fail(session, pk, study_id, attempts, "worker lost (no heartbeat)",
+        attempts, started, requested, kind = row
+        status = _retry_or_fail(session, pk, study_id, kind, attempts, "worker lost (no heartbeat)",
                                 max_attempts=max_attempts, backoff_seconds=0.0)
-        out.append((int(pk), study_id, status, started if started is not None else requested))
+        out.append((int(pk), study_id, status, started if started is not None else requested, str(kind)))
     return out
 
 

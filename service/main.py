@@ -15,7 +15,7 @@ from .errors import install_error_handlers
 from .logs import configure_logging
 from .metrics import Metrics
 from .middleware import BodyLimitMiddleware, RequestLogMiddleware
-from .routes import estimate, experiments, health, measurements, model, study
+from .routes import diagnostics, estimate, experiments, health, measurements, model, study
 from .settings import Settings, is_loopback
 from .worker import Worker
 
@@ -34,7 +34,8 @@ TAGS = [
     {"name": "experiments", "description": "Cultivations: initial state, inputs (feeds), constants."},
     {"name": "measurements", "description": "Durable, idempotent ingest of measured outputs."},
     {"name": "estimate", "description": "The current estimate (long-poll) and predictions."},
-    {"name": "model", "description": "The study's model and its versions."},
+    {"name": "model", "description": "The study's model, its versions with their error history, adding effects."},
+    {"name": "diagnostics", "description": "Where the model fails and which physical effect is missing."},
     {"name": "study", "description": "The caller's study and its API keys."},
     {"name": "health", "description": "Liveness, readiness, Prometheus metrics."},
 ]
@@ -79,8 +80,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         ensure_study(write_sessions, settings.default_study_name, default_config()) if settings.no_auth else None
     )
     install_error_handlers(app)
-    for module in (experiments, measurements, estimate, model, study, health):
+    for module in (experiments, measurements, estimate, model, diagnostics, study, health):
         app.include_router(module.router)
+    app.include_router(__import__(f"{__package__}.dashboard", fromlist=["router"]).router)  # GET / (dashboard)
     app.add_middleware(BodyLimitMiddleware, max_bytes=settings.max_body_bytes)
     app.add_middleware(RequestLogMiddleware, metrics=metrics)
     return app

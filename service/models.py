@@ -23,7 +23,7 @@ from sqlalchemy.dialects.postgresql import JSONB
 from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column
 
 __all__ = [
-    "ApiKey", "Base", "Estimate", "Experiment", "ExperimentInputs", "IdempotencyRecord", "Job",
+    "ApiKey", "Base", "DiagnosticsRow", "Estimate", "Experiment", "ExperimentInputs", "IdempotencyRecord", "Job",
     "Measurement", "ModelVersion", "OnlineStateRow", "Study", "utcnow",
 ]
 
@@ -168,15 +168,15 @@ class Estimate(Base):
 class Job(Base):
     __tablename__ = "jobs"
     __table_args__ = (
-        # coalescing: at most one queued job per study
-        Index("uq_jobs_one_queued_per_study", "study_id", unique=True,
+        # coalescing: at most one queued job per study and kind
+        Index("uq_jobs_one_queued_per_study_kind", "study_id", "kind", unique=True,
               sqlite_where=text("status = 'queued'"), postgresql_where=text("status = 'queued'")),
         Index("ix_jobs_status_available", "status", "available_at"),
     )
 
     pk: Mapped[int] = mapped_column(Integer, primary_key=True, autoincrement=True)
     study_id: Mapped[str] = mapped_column(ForeignKey("studies.id", ondelete="CASCADE"))
-    kind: Mapped[str] = mapped_column(String(32), default="reidentify")
+    kind: Mapped[str] = mapped_column(String(32), default="reidentify")  # reidentify | diagnose
     status: Mapped[str] = mapped_column(String(16))  # queued | running | done | failed | superseded
     requested_revision: Mapped[int] = mapped_column(Integer)
     started_revision: Mapped[int | None] = mapped_column(Integer, nullable=True)
@@ -201,3 +201,23 @@ class OnlineStateRow(Base):
     revision: Mapped[int] = mapped_column(Integer)
     data: Mapped[bytes] = mapped_column(LargeBinary)
     updated_at: Mapped[datetime] = mapped_column(Timestamp, default=utcnow)
+
+
+class DiagnosticsRow(Base):
+    """A finished diagnosis (``igbt_core.improve.improvement_report``) of one estimate: the study's
+    model version and the data revision of its ``ok`` estimate. ``status``: ok | failed."""
+
+    __tablename__ = "diagnostics"
+    __table_args__ = (
+        UniqueConstraint("study_id", "model_version", "revision", name="uq_diagnostics_study_version_revision"),
+    )
+
+    pk: Mapped[int] = mapped_column(Integer, primary_key=True, autoincrement=True)
+    study_id: Mapped[str] = mapped_column(ForeignKey("studies.id", ondelete="CASCADE"))
+    model_version: Mapped[int] = mapped_column(Integer)
+    revision: Mapped[int] = mapped_column(Integer)  # the data revision of the diagnosed estimate
+    status: Mapped[str] = mapped_column(String(16))
+    body: Mapped[dict[str, Any]] = mapped_column(JSONType)
+    error: Mapped[str | None] = mapped_column(Text, nullable=True)
+    job_pk: Mapped[int | None] = mapped_column(Integer, nullable=True)
+    created_at: Mapped[datetime] = mapped_column(Timestamp, default=utcnow)

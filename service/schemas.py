@@ -12,12 +12,13 @@ from typing import Annotated, Any, Literal
 from pydantic import AfterValidator, AliasChoices, BaseModel, ConfigDict, Field, StringConstraints
 
 __all__ = [
-    "ApiKeyCreate", "ApiKeyPublic", "ErrorDetail", "ErrorResponse", "EstimatePublic", "ExperimentCreate",
-    "ExperimentPublic", "ExperimentUpdate", "ExperimentsPublic", "HealthPublic", "InputsHistoryPublic",
-    "InputsUpdate", "InputsVersionPublic", "JobPublic", "MeasurementIn", "MeasurementPublic", "MeasurementsAccepted",
-    "MeasurementsCreate", "MeasurementsPublic", "ModelPublic", "ModelVersionPublic", "ModelVersionsPublic",
-    "NoiseIn", "ParameterEstimate", "PredictPublic", "PredictRequest", "ReadyPublic", "StudyConfigIn", "StudyPublic",
-    "VersionError",
+    "ApiKeyCreate", "ApiKeyPublic", "CustomParameterIn", "CustomTermIn", "DiagnosticsPublic", "EffectRequest",
+    "ErrorDetail", "ErrorResponse", "EstimatePublic", "ExperimentCreate", "ExperimentPublic", "ExperimentUpdate",
+    "ExperimentsPublic", "HealthPublic", "InputsHistoryPublic", "InputsUpdate", "InputsVersionPublic", "JobPublic",
+    "MeasurementIn", "MeasurementPublic", "MeasurementsAccepted", "MeasurementsCreate", "MeasurementsPublic",
+    "ModelChangePublic", "ModelPublic", "ModelVersionPublic", "ModelVersionsPublic", "NoiseIn", "ParameterEstimate",
+    "PredictPublic", "PredictRequest", "ReadyPublic", "StudyConfigIn", "StudyPublic", "VersionError",
+    "VersionParameter",
 ]
 
 def _utc(dt: datetime) -> datetime:
@@ -297,11 +298,74 @@ class ModelPublic(BaseModel):
     spec: dict[str, Any]
 
 
+class ModelChangePublic(ModelPublic):
+    """A model version just added or activated (made current), with the data revision the change
+    created (wait for ``GET /estimate?min_revision=data_revision``)."""
+
+    model_config = ConfigDict(json_schema_extra={"examples": [{
+        "version": 2, "content_hash": "9b1e7c2d4a5f6e01", "parent_version": 1,
+        "note": "haldane(r_X): Haldane substrate inhibition", "created_at": "2024-06-02T10:00:00Z",
+        "spec": {"name": "fedbatch+haldane_X", "effects": ["haldane(r_X)"], "parameters": ["…"]},
+        "data_revision": 61}]})
+
+    data_revision: int = Field(description="the study's data revision after the change (a refit is queued)")
+
+
+class CustomParameterIn(_In):
+    lower: PositiveFloat
+    upper: PositiveFloat
+    nominal: PositiveFloat | None = Field(None, description="neutral value (the term switched off), for LR tests")
+    unit: Annotated[str, Field(max_length=64)] = ""
+    description: Annotated[str, Field(max_length=500)] = ""
+
+
+class CustomTermIn(_In):
+    """``target' → target' + (expression)`` for a state (mode ``add``), ``r → r·(expression)`` for a
+    rate (mode ``multiply``); the expression may use the model's names and the new parameters."""
+
+    target: Annotated[str, Field(min_length=1, max_length=200)]
+    expression: Annotated[str, Field(min_length=1, max_length=2000)]
+    parameters: Annotated[dict[Name, CustomParameterIn], Field(max_length=20)] = Field(default_factory=dict)
+    mode: Literal["add", "multiply"] | None = None
+
+
+OptionValue = FiniteFloat | Annotated[str, Field(max_length=64)] | None
+
+
+class EffectRequest(_In):
+    """A named effect of the library on a target (``{"effect", "target", "options"?}``) or a custom
+    term (``{"custom": {…}}``); see ``docs/model-improvement.md``."""
+
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False, json_schema_extra={"examples": [
+        {"effect": "haldane", "target": "r_X"},
+        {"effect": "lag", "target": "r_X", "options": {"initial": 1.0}},
+        {"custom": {"target": "m_X", "expression": "- k_x*m_X",
+                    "parameters": {"k_x": {"lower": 1e-6, "upper": 1.0, "nominal": 1e-6, "unit": "1/h"}}}}]})
+
+    effect: Annotated[str, Field(min_length=1, max_length=64)] | None = None
+    target: Annotated[str, Field(min_length=1, max_length=200)] | None = None
+    options: Annotated[dict[Name, OptionValue], Field(max_length=20)] | None = None
+    custom: CustomTermIn | None = None
+
+
 class VersionError(BaseModel):
+    """One estimate of a model version: Φ (−2 log-likelihood up to a constant, σ known), AIC = Φ + 2p,
+    BIC = Φ + p ln m (m fit measurements), NRMSE."""
+
     revision: int
     status: str
     objective: float | None
     nrmse_total: float | None
+    nrmse: dict[str, dict[str, float | None]] = Field(default_factory=dict)
+    aic: float | None = None
+    bic: float | None = None
+    n_parameters: int | None = None
+    n_measurements: int | None = None
+
+
+class VersionParameter(BaseModel):
+    value: float | None = None
+    ci95: list[float | None] | None = None
 
 
 class ModelVersionPublic(BaseModel):
@@ -311,17 +375,69 @@ class ModelVersionPublic(BaseModel):
     note: str
     created_at: UtcDatetime
     current: bool
+    effects: list[str] = Field(default_factory=list, description="effects added to the base model, in order")
+    n_parameters: int | None = None
     errors: list[VersionError] = Field(description="error history: one entry per estimated data revision")
+    estimate_revision: int | None = Field(None, description="revision of the latest ok estimate")
+    parameters: dict[str, VersionParameter] = Field(default_factory=dict,
+                                                    description="the latest ok estimate's values and 95 % CIs")
 
 
 class ModelVersionsPublic(BaseModel):
-    model_config = ConfigDict(json_schema_extra={"examples": [{"count": 1, "data": [{
+    model_config = ConfigDict(json_schema_extra={"examples": [{"count": 2, "data": [{
         "version": 1, "content_hash": "3f2a9c0d1e2b3a4c", "parent_version": None, "note": "initial",
-        "created_at": "2024-06-01T08:00:00Z", "current": True,
-        "errors": [{"revision": 7, "status": "ok", "objective": 41.2, "nrmse_total": 1.31}]}]}]})
+        "created_at": "2024-06-01T08:00:00Z", "current": False, "effects": [], "n_parameters": 8,
+        "errors": [{"revision": 60, "status": "ok", "objective": 122.3, "nrmse_total": 3.70,
+                    "nrmse": {"AV1": {"c_S": 0.151, "c_X": 0.169, "c_P": 1.033}}, "aic": 138.3, "bic": 158.8,
+                    "n_parameters": 8, "n_measurements": 96}],
+        "estimate_revision": 60, "parameters": {"mu_maxX": {"value": 0.094, "ci95": [0.08, 0.11]}}}, {
+        "version": 2, "content_hash": "9b1e7c2d4a5f6e01", "parent_version": 1,
+        "note": "haldane(r_X): Haldane substrate inhibition", "created_at": "2024-06-02T10:00:00Z", "current": True,
+        "effects": ["haldane(r_X)"], "n_parameters": 9,
+        "errors": [{"revision": 61, "status": "ok", "objective": 84.6, "nrmse_total": 3.36, "nrmse": {},
+                    "aic": 102.6, "bic": 125.7, "n_parameters": 9, "n_measurements": 96}],
+        "estimate_revision": 61, "parameters": {"K_ISX": {"value": 3.3, "ci95": [0.1, 100.0]}}}]}]})
 
     data: list[ModelVersionPublic]
     count: int
+
+
+# ----------------------------------------------------------------------------------- diagnostics
+class DiagnosticsPublic(BaseModel):
+    """``igbt_core.improve.improvement_report`` of the latest ok estimate of the current model
+    version (all its fields: ``verdict``, ``recommendation``, ``tests``, ``residuals``, ``validation``,
+    ``baseline``, ``runner_up``, …) plus bookkeeping. ``status`` ``pending``: being computed (poll,
+    or long-poll with ``wait``); ``failed``: ``error`` says why."""
+
+    model_config = ConfigDict(extra="allow", json_schema_extra={"examples": [{
+        "status": "ok", "revision": 60, "model_version": 1, "data_revision": 60, "stale": False,
+        "adequate": False,
+        "summary": "The model is not consistent with the measurements: χ² = 122.3 on 88 degrees of freedom …",
+        "verdict": "effect_found",
+        "recommendation": "Add Haldane substrate inhibition on r_X (haldane): Φ falls by 37.7 …",
+        "failures": [{"id": "validation:c_S@CV:24-51h:under-predicted", "kind": "time_window", "output": "c_S",
+                      "experiments": ["CV"], "direction": "under-predicted", "mean_residual": 3.5,
+                      "t_start": 24.0, "t_end": 51.0, "text": "c_S under-predicted by 3.5 σ …"}],
+        "candidates": [{"effect": "haldane", "target": "r_X", "rank": 1, "significant": True, "nested": True,
+                        "delta_objective": -37.7, "lr_p_value": 4.1e-10, "delta_aic": -35.7, "delta_bic": -33.2,
+                        "validation": "confirmed", "validation_nrmse_change": -0.23,
+                        "new_parameters": {"K_ISX": {"value": 3.26, "ci95": [0.104, 101.9], "unit": "g/L"}}}],
+        "job": {"id": 12, "status": "done", "requested_revision": 60, "started_revision": 60, "attempts": 1,
+                "error": None},
+        "error": None, "created_at": "2024-06-01T09:00:00Z"}]})
+
+    status: Literal["pending", "ok", "failed"]
+    revision: int | None = Field(description="data revision of the estimate diagnosed (null: no ok estimate yet)")
+    model_version: int
+    data_revision: int = Field(description="the study's current data revision")
+    stale: bool = Field(description="true when newer data exist than the diagnosed estimate reflects")
+    adequate: bool | None = None
+    summary: str = ""
+    failures: list[dict[str, Any]] = Field(default_factory=list)
+    candidates: list[dict[str, Any]] = Field(default_factory=list, description="ranked best first")
+    job: JobPublic | None = None
+    error: str | None = None
+    created_at: UtcDatetime | None = None
 
 
 # ----------------------------------------------------------------------------------- study, keys

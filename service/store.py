@@ -14,6 +14,7 @@ from sqlalchemy.orm import Session
 
 from .models import (
     ApiKey,
+    DiagnosticsRow,
     Estimate,
     Experiment,
     ExperimentInputs,
@@ -27,11 +28,13 @@ from .models import (
 )
 
 __all__ = [
-    "ROLES", "add_experiment", "add_inputs_version", "add_measurements", "bump_revision", "count_rows",
-    "create_key", "create_study", "estimates_by_version", "existing_measurement_keys", "experiment_stats",
-    "find_key", "get_experiment", "get_idempotency", "get_model_version", "get_online_state", "get_study",
-    "hash_secret", "inputs_history", "latest_estimate", "list_experiments", "list_measurements",
-    "list_model_versions", "lock_study", "put_estimate", "put_idempotency", "put_online_state", "queued_jobs",
+    "ROLES", "add_experiment", "add_inputs_version", "add_measurements", "add_model_version", "bump_revision",
+    "count_rows", "create_key", "create_study", "error_history", "estimates_by_version",
+    "existing_measurement_keys", "experiment_stats", "find_key", "get_diagnostics", "get_experiment",
+    "get_idempotency", "get_model_version", "get_online_state", "get_study", "hash_secret", "inputs_history",
+    "latest_estimate", "latest_ok_parameters", "list_experiments", "list_measurements", "list_model_versions",
+    "lock_study", "model_version_of_revision", "put_diagnostics", "put_estimate", "put_idempotency",
+    "put_online_state", "queued_jobs",
 ]
 
 ROLES = {"read": 0, "write": 1, "admin": 2}
@@ -188,13 +191,14 @@ def list_measurements(session: Session, exp_pk: int, since_revision: int = 0) ->
     ).all()
 
 
-def study_measurements(session: Session, study_id: str) -> list[tuple[Any, ...]]:
-    """``(exp_id, t, output, value, sigma)`` for every measurement of the study, time-sorted."""
-    rows = session.execute(
-        select(Experiment.exp_id, Measurement.t, Measurement.output, Measurement.value, Measurement.sigma)
-        .join(Experiment, Experiment.pk == Measurement.experiment_pk).where(Experiment.study_id == study_id)
-        .order_by(Experiment.pk, Measurement.t, Measurement.output, Measurement.pk)
-    ).all()
+def study_measurements(session: Session, study_id: str, max_revision: int | None = None) -> list[tuple[Any, ...]]:
+    """``(exp_id, t, output, value, sigma)`` for every measurement of the study (stored at data
+    revision ≤ ``max_revision`` if given), time-sorted."""
+    q = (select(Experiment.exp_id, Measurement.t, Measurement.output, Measurement.value, Measurement.sigma)
+         .join(Experiment, Experiment.pk == Measurement.experiment_pk).where(Experiment.study_id == study_id))
+    if max_revision is not None:
+        q = q.where(Measurement.revision <= max_revision)
+    rows = session.execute(q.order_by(Experiment.pk, Measurement.t, Measurement.output, Measurement.pk)).all()
     return [tuple(r) for r in rows]
 
 
@@ -223,6 +227,51 @@ def list_model_versions(session: Session, study_id: str) -> Sequence[ModelVersio
     return session.scalars(
         select(ModelVersion).where(ModelVersion.study_id == study_id).order_by(ModelVersion.version)
     ).all()
+
+
+def add_model_version(session: Session, study: Study, spec: dict[str, Any], content_hash: str,
+                      note: str) -> ModelVersion:
+    """A new model version (parent: the current one), not yet made current."""
+    latest = session.scalar(select(func.max(ModelVersion.version)).where(ModelVersion.study_id == study.id)) or 0
+    mv = ModelVersion(study_id=study.id, version=int(latest) + 1, spec=spec, content_hash=content_hash,
+                      parent_version=study.model_version, note=note)
+    session.add(mv)
+    session.flush()
+    return mv
+
+
+_HISTORY_FIELDS = ("objective", "nrmse_total", "nrmse", "n_measurements")
+
+
+def error_history(session: Session, study_id: str) -> dict[int, list[tuple[int, str, dict[str, Any]]]]:
+    """``{model_version: [(revision, status, {objective, nrmse_total, nrmse, n_measurements}), …]}``
+    ordered by revision. Reads only these fields of the estimate bodies (not the trajectories)."""
+    cols = [Estimate.body[f] for f in _HISTORY_FIELDS]
+    out: dict[int, list[tuple[int, str, dict[str, Any]]]] = {}
+    for row in session.execute(
+        select(Estimate.model_version, Estimate.revision, Estimate.status, *cols)
+        .where(Estimate.study_id == study_id).order_by(Estimate.model_version, Estimate.revision)
+    ).all():
+        out.setdefault(int(row[0]), []).append((int(row[1]), str(row[2]), dict(zip(_HISTORY_FIELDS, row[3:],
+                                                                                   strict=True))))
+    return out
+
+
+def latest_ok_parameters(session: Session, study_id: str, model_version: int) -> tuple[int, Any] | None:
+    """``(revision, parameters)`` of the latest ``ok`` estimate of a model version."""
+    row = session.execute(
+        select(Estimate.revision, Estimate.body["parameters"])
+        .where(Estimate.study_id == study_id, Estimate.model_version == model_version, Estimate.status == "ok")
+        .order_by(Estimate.revision.desc()).limit(1)
+    ).first()
+    return None if row is None else (int(row[0]), row[1])
+
+
+def model_version_of_revision(session: Session, study_id: str, revision: int) -> int | None:
+    """The model version whose estimate reflects data ``revision`` (each revision has one version)."""
+    v = session.scalar(select(Estimate.model_version).where(Estimate.study_id == study_id,
+                                                            Estimate.revision == revision).limit(1))
+    return None if v is None else int(v)
 
 
 def estimates_by_version(session: Session, study_id: str) -> dict[int, list[tuple[int, str, Any]]]:
@@ -273,8 +322,28 @@ def queued_jobs(session: Session) -> int:
     return int(session.scalar(select(func.count()).select_from(Job).where(Job.status == "queued")) or 0)
 
 
-def latest_job(session: Session, study_id: str) -> Job | None:
-    return session.scalars(select(Job).where(Job.study_id == study_id).order_by(Job.pk.desc()).limit(1)).first()
+def latest_job(session: Session, study_id: str, kind: str = "reidentify") -> Job | None:
+    return session.scalars(
+        select(Job).where(Job.study_id == study_id, Job.kind == kind).order_by(Job.pk.desc()).limit(1)).first()
+
+
+# ----------------------------------------------------------------------------------- diagnostics
+def get_diagnostics(session: Session, study_id: str, model_version: int, revision: int) -> DiagnosticsRow | None:
+    return session.scalars(select(DiagnosticsRow).where(
+        DiagnosticsRow.study_id == study_id, DiagnosticsRow.model_version == model_version,
+        DiagnosticsRow.revision == revision)).first()
+
+
+def put_diagnostics(session: Session, study_id: str, model_version: int, revision: int, status: str,
+                    body: dict[str, Any], error: str | None, job_pk: int | None) -> None:
+    """Insert (or replace) the diagnosis of the estimate ``(study, model_version, revision)``."""
+    row = get_diagnostics(session, study_id, model_version, revision)
+    if row is None:
+        session.add(DiagnosticsRow(study_id=study_id, model_version=model_version, revision=revision, status=status,
+                                   body=body, error=error, job_pk=job_pk))
+    else:
+        row.status, row.body, row.error, row.job_pk, row.created_at = status, body, error, job_pk, utcnow()
+    session.flush()
 
 
 def count_rows(session: Session) -> dict[str, int]:

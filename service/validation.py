@@ -7,6 +7,7 @@ import threading
 from collections.abc import Mapping, Sequence
 from typing import Any
 
+from igbt_core.effects import extend_experiments
 from igbt_core.models import ModelSpec, SpecError, SymbolicSystem
 from igbt_core.simulate import Experiment, ExperimentError
 from igbt_core.simulate.experiment import initial_state_vector, segments
@@ -39,7 +40,8 @@ def model_for(spec_json: Mapping[str, Any]) -> tuple[ModelSpec, SymbolicSystem]:
 
 def validate_experiment(spec_json: Mapping[str, Any], data: Mapping[str, Any]) -> Experiment:
     """An ``igbt_core`` Experiment from ``data``, checked against the model (states, inputs,
-    constants); raises ``InputValidationError`` naming the field."""
+    constants); raises ``InputValidationError`` naming the field. States added by effects (``lag``'s
+    ``a_X``) may be omitted: their default initial value comes from the spec."""
     spec, system = model_for(spec_json)
     try:
         exp = Experiment(
@@ -48,7 +50,13 @@ def validate_experiment(spec_json: Mapping[str, Any], data: Mapping[str, Any]) -
                                                                 data["inputs"].items()},
             constants=dict(data["constants"]), t0=float(data.get("t0", 0.0)),
         )
-        initial_state_vector(system, exp)
+        try:
+            initial_state_vector(system, exp)
+        except ExperimentError as exc:  # a state added by an effect (lag's a_X) has a default initial value
+            state = (exc.field or "").removeprefix("initial_state.")
+            if f"{state}_0" not in spec.constants and f"{state}_0" not in exp.constants:
+                raise
+            initial_state_vector(system, extend_experiments(spec, [exp])[0])
         segments(system, exp, spec.constants)
     except (ExperimentError, SpecError) as exc:
         raise from_core_error(exc) from None

@@ -1,4 +1,5 @@
-"""The re-identification worker: claims jobs, runs the compute off-thread, heartbeats, stores results.
+"""The worker: claims jobs (re-identification, diagnosis), runs the compute off-thread, heartbeats,
+stores results.
 
 Run it in the API process (``Settings.inprocess_worker``) or as its own process
 (``python -m service.worker``, ``run_worker(settings)``); any number of workers may share one
@@ -23,7 +24,7 @@ from typing import Any
 from sqlalchemy import Engine
 
 from . import jobs, store
-from .compute import ComputeExecutor, online_available, run_reidentify
+from .compute import ComputeExecutor, online_available, run_diagnose, run_reidentify
 from .db import make_engine, make_sessionmaker, run_migrations, write_session
 from .logs import configure_logging
 from .metrics import Metrics
@@ -38,25 +39,30 @@ Compute = Callable[..., tuple[dict[str, Any], bytes]]
 
 @dataclass(frozen=True)
 class Snapshot:
-    """Everything a job needs, read in the claiming transaction."""
+    """Everything a job needs, read in the claiming transaction. ``revision``: the data revision
+    (re-identification) or the revision of the estimate diagnosed (diagnosis)."""
 
     study_id: str
     revision: int
     model_version: int
     args: tuple[Any, ...]  # for the compute function
+    kind: str = jobs.REIDENTIFY
 
 
 class Worker:
-    """Claims and runs jobs. ``compute`` defaults to :func:`service.compute.run_reidentify`
-    (an injection seam: tests pass a callable to exercise the queue mechanics)."""
+    """Claims and runs jobs. ``compute`` defaults to :func:`service.compute.run_reidentify` and
+    ``diagnose`` to :func:`service.compute.run_diagnose` (injection seams: tests pass callables
+    to exercise the queue mechanics)."""
 
     def __init__(self, settings: Settings, *, engine: Engine | None = None, compute: Compute | None = None,
                  metrics: Metrics | None = None, worker_id: str | None = None,
-                 executor: ComputeExecutor | None = None) -> None:
+                 executor: ComputeExecutor | None = None, diagnose: Callable[..., dict[str, Any]] | None = None
+                 ) -> None:
         self.settings = settings
         self.engine = engine or make_engine(settings.database_url)
         self._read, self._write = make_sessionmaker(self.engine)
         self.compute: Compute = compute or run_reidentify
+        self.diagnose: Callable[..., dict[str, Any]] = diagnose or run_diagnose
         self._default_compute = compute is None
         self.metrics = metrics
         self.worker_id = worker_id or f"{socket.gethostname()}:{os.getpid()}:{uuid.uuid4().hex[:6]}"
@@ -113,9 +119,13 @@ class Worker:
             return False
         with write_session(self._write) as session:
             job = jobs.claim(session, self.worker_id)
-            snap = self._snapshot(session, job) if job else None
-        if job is None or snap is None:
-            return False
+            if job is None:
+                return False
+            snap = self._snapshot(session, job)
+            if snap is None:  # nothing to do (a diagnosis without an ok estimate, or already made)
+                jobs.complete(session, job, job.requested_revision)
+                log.info("job had nothing to do", extra={"job_id": job.pk, "study_id": job.study_id})
+                return True
         self._run(job, snap)
         return True
 
@@ -123,31 +133,59 @@ class Worker:
         with write_session(self._write) as session:
             recovered = jobs.requeue_stale(session, stale_seconds=self.settings.job_stale_seconds,
                                            max_attempts=self.settings.job_max_attempts)
-            for pk, study_id, status, revision in recovered:
+            for pk, study_id, status, revision, kind in recovered:
                 log.warning("stale job recovered", extra={"job_id": pk, "study_id": study_id, "status": status})
                 if status == "failed" and revision is not None:
-                    self._store_failure(session, study_id, revision, "worker lost (no heartbeat)", pk)
+                    self._store_failure(session, study_id, revision, "worker lost (no heartbeat)", pk, kind=kind)
         return len(recovered)
 
-    def _snapshot(self, session: Any, job: jobs.ClaimedJob) -> Snapshot:
+    @staticmethod
+    def _data(session: Any, study_id: str) -> tuple[list[dict[str, Any]], list[tuple[Any, ...]]]:
+        exps = [
+            {"id": e.exp_id, "role": e.role, "initial_state": e.initial_state, "inputs": e.inputs,
+             "constants": e.constants, "t0": e.t0, "t_end": e.t_end, "t_out": e.t_out}
+            for e in store.list_experiments(session, study_id)
+        ]
+        return exps, [tuple(r) for r in store.study_measurements(session, study_id)]
+
+    def _snapshot(self, session: Any, job: jobs.ClaimedJob) -> Snapshot | None:
         study = store.get_study(session, job.study_id)
         assert study is not None
         mv = store.get_model_version(session, study.id, study.model_version)
         assert mv is not None
-        exps = [
-            {"id": e.exp_id, "role": e.role, "initial_state": e.initial_state, "inputs": e.inputs,
-             "constants": e.constants, "t0": e.t0, "t_end": e.t_end, "t_out": e.t_out}
-            for e in store.list_experiments(session, study.id)
-        ]
-        meas = [tuple(r) for r in store.study_measurements(session, study.id)]
+        if job.kind == jobs.DIAGNOSE:
+            return self._diagnose_snapshot(session, job, study, dict(mv.spec))
+        exps, meas = self._data(session, study.id)
         state = store.get_online_state(session, study.id, study.model_version)
         jobs.set_started_revision(session, job, study.revision)
         args = (dict(study.config), dict(mv.spec), exps, meas, state.data if state else None)
         return Snapshot(study.id, study.revision, study.model_version, args)
 
+    def _diagnose_snapshot(self, session: Any, job: jobs.ClaimedJob, study: Any,
+                           spec: dict[str, Any]) -> Snapshot | None:
+        """The latest ``ok`` estimate of the current model version (newest at start: coalescing)
+        and the data it was computed from (measurements up to its revision)."""
+        est = store.latest_estimate(session, study.id, study.model_version, ok_only=True)
+        if est is None:
+            return None
+        done = store.get_diagnostics(session, study.id, study.model_version, est.revision)
+        if done is not None and done.status == "ok":
+            return None
+        exps, _ = self._data(session, study.id)
+        meas = [tuple(r) for r in store.study_measurements(session, study.id, max_revision=est.revision)]
+        body = est.body if isinstance(est.body, dict) else {}
+        params = {n: (p.get("value") if isinstance(p, dict) else None)
+                  for n, p in (body.get("parameters") or {}).items()}
+        config = dict(study.config)
+        jobs.set_started_revision(session, job, est.revision)
+        seed = [int(config.get("seed", 0) or 0), int(est.revision)]
+        args = (config, spec, exps, meas, params, seed)
+        return Snapshot(study.id, est.revision, study.model_version, args, kind=jobs.DIAGNOSE)
+
     def _run(self, job: jobs.ClaimedJob, snap: Snapshot) -> None:
         started = time.monotonic()
-        extra = {"job_id": job.pk, "study_id": job.study_id, "revision": snap.revision, "attempt": job.attempts}
+        extra = {"job_id": job.pk, "study_id": job.study_id, "revision": snap.revision, "attempt": job.attempts,
+                 "kind": snap.kind}
         log.info("job started", extra=extra)
         outcome = "ok"
         try:
@@ -155,8 +193,11 @@ class Worker:
             if result is None:
                 outcome = "lost"
                 return
-            body, state = result
-            outcome = self._store_result(job, snap, body, state)
+            if snap.kind == jobs.DIAGNOSE:
+                outcome = self._store_diagnosis(job, snap, result)
+            else:
+                body, state = result
+                outcome = self._store_result(job, snap, body, state)
         except Exception as exc:
             outcome = "error"
             if isinstance(exc, BrokenProcessPool | FutureTimeout):
@@ -168,16 +209,17 @@ class Worker:
                                    backoff_seconds=self.settings.job_retry_backoff_seconds)
                 if status == "failed":
                     self._store_failure(session, job.study_id, snap.revision, message, job.pk,
-                                        model_version=snap.model_version)
+                                        model_version=snap.model_version, kind=snap.kind)
         finally:
             if self.metrics:
                 self.metrics.job_seconds.labels(outcome=outcome).observe(time.monotonic() - started)
             log.info("job finished", extra=extra | {"outcome": outcome,
                                                     "duration_ms": round(1000 * (time.monotonic() - started), 1)})
 
-    def _supervise(self, job: jobs.ClaimedJob, snap: Snapshot) -> tuple[dict[str, Any], bytes] | None:
+    def _supervise(self, job: jobs.ClaimedJob, snap: Snapshot) -> Any:
         """Run the compute; heartbeat while it runs. ``None`` if the claim was lost or we stop."""
-        future = self.executor.submit(self.compute, *snap.args)
+        fn = self.diagnose if snap.kind == jobs.DIAGNOSE else self.compute
+        future = self.executor.submit(fn, *snap.args)
         deadline = time.monotonic() + self.settings.job_timeout_seconds
         while True:
             try:
@@ -219,8 +261,24 @@ class Worker:
             store.put_online_state(session, job.study_id, snap.model_version, snap.revision, state)
         return status
 
+    def _store_diagnosis(self, job: jobs.ClaimedJob, snap: Snapshot, body: dict[str, Any]) -> str:
+        with write_session(self._write) as session:
+            store.lock_study(session, job.study_id)
+            if not jobs.complete(session, job, snap.revision):
+                session.rollback()
+                return "lost"
+            store.put_diagnostics(session, job.study_id, snap.model_version, snap.revision, "ok", body, None, job.pk)
+        return "ok"
+
     def _store_failure(self, session: Any, study_id: str, revision: int, message: str, job_pk: int,
-                       model_version: int | None = None) -> None:
+                       model_version: int | None = None, kind: str = jobs.REIDENTIFY) -> None:
+        if kind == jobs.DIAGNOSE:
+            if model_version is None:
+                model_version = store.model_version_of_revision(session, study_id, revision)
+            if model_version is not None:
+                store.put_diagnostics(session, study_id, model_version, revision, "failed", {"error": message},
+                                      message, job_pk)
+            return
         if model_version is None:
             study = store.get_study(session, study_id)
             model_version = study.model_version if study else 1

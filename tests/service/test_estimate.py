@@ -44,7 +44,9 @@ def test_stored_estimate_is_served_with_bookkeeping(env: Env) -> None:
     body = env.client.get("/estimate", headers=env.h("read")).json()
     assert body["revision"] == 2 and body["data_revision"] == 3 and body["stale"] is True
     versions = env.client.get("/model/versions", headers=env.h("read")).json()
-    assert versions["data"][0]["errors"] == [{"revision": 2, "status": "ok", "objective": 3.5, "nrmse_total": 1.2}]
+    keys = ("revision", "status", "objective", "nrmse_total")
+    errors = [{k: e[k] for k in keys} for e in versions["data"][0]["errors"]]
+    assert errors == [{"revision": 2, "status": "ok", "objective": 3.5, "nrmse_total": 1.2}]
 
 
 def test_predict_without_estimate_is_409(env: Env) -> None:
