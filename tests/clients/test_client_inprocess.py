@@ -67,16 +67,15 @@ async def test_every_resource_round_trips(inprocess: InProcess) -> None:
 
 
 @pytest.mark.anyio
-async def test_issue6_routes_are_typed_or_not_found_yet(inprocess: InProcess) -> None:
+async def test_issue6_routes_map_errors(inprocess: InProcess) -> None:
     async with aclient(inprocess) as c:
-        try:
-            diag = await c.diagnostics.get()
-        except ig.NotFoundError:
-            pass  # GET /diagnostics is not served yet
-        else:
-            assert isinstance(diag, ig.Diagnostics)
-        with pytest.raises((ig.NotFoundError, ig.ConflictError, ig.UnprocessableEntityError)):
+        # no estimate yet: the service says so (409 no_estimate), the client raises ConflictError
+        with pytest.raises(ig.ConflictError) as info:
+            await c.diagnostics.get()
+        assert info.value.type == "no_estimate"
+        with pytest.raises(ig.UnprocessableEntityError) as bad:
             await c.model.add_effect("no_such_effect", "r_X")
+        assert bad.value.field == "effect"
     with pytest.raises(ValueError, match="not both"):
         ig._resources.model._effect_body("haldane", "r_X", None, {"target": "r_X", "expression": "1"})
     assert ig._resources.model._effect_body(None, None, None, {"target": "r_X", "expression": "1"}) == {
