@@ -79,7 +79,7 @@ HEADLINE: dict[str, dict[str, int]] = {
     "M2": {"n_pop": 50, "n_gen": 20},
     **{m: {"n_sim": 500} for m in ("M3", "M4", "M5", "M6")},
 }
-MATCHED_BUDGETS = (300, 600, 1200, 2400)
+MATCHED_BUDGETS = (50, 100, 150, 300, 600, 1200, 2400)
 SUCCESS_RTOLS = (1e-6, 1e-4, 1e-2)
 PRIMARY_RTOL = 1e-4
 HISTORY_GRID: tuple[int, ...] = tuple(int(v) for v in np.unique(np.round(np.geomspace(10, 20000, 34))))
@@ -401,6 +401,11 @@ def _by_setting(records: Iterable[Mapping[str, Any]]) -> dict[tuple[str, str], l
     for v in out.values():
         v.sort(key=lambda r: r["seed"])
     return out
+
+
+def _setting_order(setting: str) -> tuple[int, ...]:
+    """Numeric sort key of a setting label (``n_ref=5`` before ``n_ref=10``)."""
+    return tuple(int(part.partition("=")[2]) for part in setting.split(",") if part.partition("=")[2].isdigit())
 
 
 def _setting_value(setting: str, key: str) -> int | None:
@@ -925,7 +930,7 @@ def reproduce(
     for m in methods:
         grid_part = {
             s: _group_stats(recs, phi_star, names, x_opt)
-            for (mm, s), recs in groups.items()
+            for (mm, s), recs in sorted(groups.items(), key=lambda kv: _setting_order(kv[0][1]))
             if mm == m and not s.startswith("budget=")
         }
         head = grid_part.get(heads[m]) or _group_stats(groups.get((m, heads[m]), []), phi_star, names, x_opt)
