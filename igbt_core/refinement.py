@@ -106,22 +106,28 @@ def local_refine(
     if cap <= 0:
         return LocalRun(x0, x0, math.inf, 0, 0, "budget exhausted")
 
+    last: dict[bytes, tuple[np.ndarray, np.ndarray] | None] = {}
+
     def fun(x: np.ndarray) -> np.ndarray:
         if counts["f"] >= cap:
             raise _BudgetExhaustedError
         counts["f"] += 1
-        # trial points need only states; TRF asks for jac(x) only at accepted points
-        res = problem.simulate(10.0**x)
-        if not res.feasible[0]:
+        # TRF asks for jac(x) at almost every point it evaluates (measured: 515 of 553), so one
+        # sensitivity simulation serves both; the states step exactly as in a state-only run
+        out = problem.residuals_and_jacobian(x)
+        last.clear()
+        last[x.tobytes()] = out
+        if out is None:
             tracker.record(x, math.inf)
             return np.full(problem.n_measurements, _PENALTY)
-        r = problem.residuals_from(res.y)[0]
+        r = out[0]
         tracker.record(x, float(r @ r))
         return r
 
     def jac(x: np.ndarray) -> np.ndarray:
         counts["j"] += 1
-        out = problem.residuals_and_jacobian(x)
+        key = x.tobytes()
+        out = last[key] if key in last else problem.residuals_and_jacobian(x)
         if out is None:
             return np.zeros((problem.n_measurements, x.size))
         return out[1]

@@ -387,8 +387,9 @@ def _compile(system: SymbolicSystem, output_index: Sequence[int], relaxed: bool)
     """Compile ``rhs`` and the selected ``outputs`` into one straight-line program (via cse)."""
     if len(system.rhs) != len(system.states):
         raise ValueError("system.rhs must have one expression per state")
-    exprs = [_rationalise(sp.sympify(e)) for e in system.rhs]
-    exprs += [_rationalise(sp.sympify(system.outputs[i])) for i in output_index]
+    # already sympy objects built by the safe parser: no sympify of any text here
+    exprs = [_rationalise(e) for e in system.rhs]
+    exprs += [_rationalise(system.outputs[i]) for i in output_index]
     _check_independent(exprs)
     replacements, reduced = sp.cse(exprs, symbols=sp.numbered_symbols("cse", cls=sp.Dummy))
     compiler = _Compiler(system, relaxed)

@@ -41,7 +41,7 @@ def need_browser() -> None:
         message = "dashboard browser tests need " + " and ".join(missing)
         if os.environ.get("CI"):
             pytest.fail(message)
-        pytest.skip(message)
+        pytest.skip(reason=message)
 
 
 def sample(name: str, i: int) -> list[dict[str, Any]]:
