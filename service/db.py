@@ -60,8 +60,15 @@ def _configure_sqlite(engine: Engine, busy_timeout_ms: int) -> None:
 
 
 def make_sessionmaker(engine: Engine) -> tuple[sessionmaker[Session], sessionmaker[Session]]:
-    """(read, write) session factories; the write one begins SQLite transactions IMMEDIATE."""
-    read = sessionmaker(engine, expire_on_commit=False)
+    """(read, write) session factories; the write one begins SQLite transactions IMMEDIATE.
+
+    A read session sees one snapshot for all its statements. SQLite's deferred WAL transactions
+    already do; PostgreSQL's default READ COMMITTED takes a new snapshot per statement, so a
+    reader that looked for an estimate, then for the job computing it, could miss both when the
+    job committed in between — read sessions there run REPEATABLE READ (read-only transactions
+    never fail serialization at that level)."""
+    read_engine = engine if is_sqlite(engine) else engine.execution_options(isolation_level="REPEATABLE READ")
+    read = sessionmaker(read_engine, expire_on_commit=False)
     write = sessionmaker(engine.execution_options(sqlite_begin="IMMEDIATE"), expire_on_commit=False)
     return read, write
 

@@ -28,3 +28,27 @@ def test_migrations_match_models_and_are_idempotent(database_url: str) -> None:
                 assert conn.exec_driver_sql("PRAGMA busy_timeout").scalar() == 30000
     finally:
         engine.dispose()
+
+
+def test_a_read_session_sees_one_snapshot(database_url: str) -> None:
+    """A reader's statements agree with each other even when a writer commits between them
+    (PostgreSQL's default READ COMMITTED would not: the diagnostics long-poll once saw neither
+    the estimate nor the finished job that wrote it)."""
+    from sqlalchemy import text
+
+    from service.db import make_sessionmaker, read_session, write_session
+
+    engine = make_engine(database_url)
+    try:
+        with engine.begin() as conn:
+            conn.exec_driver_sql("CREATE TABLE snapshot_probe (v INTEGER)")
+        read, write = make_sessionmaker(engine)
+        with read_session(read) as r:
+            assert r.execute(text("SELECT count(*) FROM snapshot_probe")).scalar() == 0
+            with write_session(write) as w:
+                w.execute(text("INSERT INTO snapshot_probe VALUES (1)"))
+            assert r.execute(text("SELECT count(*) FROM snapshot_probe")).scalar() == 0
+        with read_session(read) as r:  # a new read sees the commit
+            assert r.execute(text("SELECT count(*) FROM snapshot_probe")).scalar() == 1
+    finally:
+        engine.dispose()
