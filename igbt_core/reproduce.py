@@ -19,6 +19,12 @@ Matched budgets (:func:`matched_config`): every method capped at the same total 
 until the cap; GA methods spend half of what is left after screening on the GA (N_pop = 20,
 N_gen = ⌊(B − N_sim)/2/20⌋) and the rest on the local refinement of the best individual.
 
+Execution: ``workers`` local processes (a spawn pool, one numba thread each), or a Dask cluster
+(``scheduler="local"`` for a loopback ``LocalCluster`` of ``workers`` processes, ``"tcp://…"``
+for an existing scheduler; :mod:`igbt_core.engine`). Every task carries its seed, so the records
+do not depend on the backend; a task whose Dask worker dies is re-run and the loss is reported in
+``summary.json`` (``execution``).
+
 Results are appended as one JSON line per finished task to ``out_dir/runs.jsonl``; a restart
 skips the finished keys. Summaries: ``table4.json``/``table4.md``, ``matched.json``/``.csv``,
 ``fig1``–``fig4`` and ``fig_matched`` (PNG + JSON/CSV data), ``summary.json``.
@@ -33,8 +39,9 @@ import math
 import multiprocessing
 import os
 import time
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Iterable, Iterator, Mapping, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
+from contextlib import contextmanager
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -188,6 +195,7 @@ class _Context:
     """Per-process state: the noisy problem (built once), the predictor and the references."""
 
     def __init__(self, spec: _ContextSpec) -> None:
+        self.spec = spec
         self.problem: Problem = case_study_problem("noisy")
         self.predictor = Predictor("noisy")
         self.m_id = m_id_matrix(spec.m_id)
@@ -211,6 +219,36 @@ def _init_worker(spec: _ContextSpec) -> None:
 def _run_in_worker(task: Task) -> dict[str, Any]:
     if _CTX is None:
         raise RuntimeError("worker not initialised")
+    return run_task(_CTX, task)
+
+
+def warm_workers(client: Any, m_id: str = "table3") -> None:
+    """Build the per-process context on every worker of a Dask ``client`` now (benchmarks: so the
+    first task of each worker does not carry the set-up; the thread count is set per task)."""
+    pt = load_or_compute(PSEUDO_TRUE_PATH, kind="clean", progress=False)
+    opt = load_or_compute(NOISY_OPTIMUM_PATH, kind="noisy", progress=False)
+    names = tuple(pt["parameters"])
+    spec = _ContextSpec(
+        m_id,
+        tuple(float(pt["parameters"][n]) for n in names),
+        tuple(int(i) for i in pt["practically_identifiable_indices"]),
+        float(opt["objective"]),
+        threads=1,
+    )
+    client.run(_init_worker, spec)
+
+
+def _run_on_cluster(item: tuple[_ContextSpec, Task]) -> dict[str, Any]:
+    """Dask worker side: build this process's context on its first task (or when the protocol
+    changed), then run the task."""
+    spec, task = item
+    if _CTX is None or _CTX.spec != spec:
+        _init_worker(spec)
+    assert _CTX is not None
+    if spec.threads is not None:  # numba's thread count is per calling thread: set it in the one running tasks
+        import numba
+
+        numba.set_num_threads(spec.threads)
     return run_task(_CTX, task)
 
 
@@ -848,6 +886,9 @@ def reproduce(
     matched_budget: bool = True,
     budgets: Sequence[int] = MATCHED_BUDGETS,
     workers: int = 2,
+    scheduler: str | None = None,
+    client: Any = None,
+    retries: int = 3,
     progress: bool = True,
     seed0: int = 0,
     resume: bool = True,
@@ -863,7 +904,9 @@ def reproduce(
 
     ``runs`` seeds ``seed0 … seed0+runs−1`` per (method, setting); ``grid`` runs the paper's
     settings grids (else only ``HEADLINE``), ``matched_budget`` adds the ``budgets`` caps;
-    ``workers`` processes (1 = in this process); ``resume`` skips keys already in
+    ``workers`` processes (1 = in this process), or a Dask cluster: ``scheduler`` "local" (a
+    loopback LocalCluster of ``workers`` processes) or "tcp://host:port", or a ready ``client``
+    (tasks of a lost worker are re-run up to ``retries`` times); ``resume`` skips keys already in
     ``runs.jsonl`` (``False`` starts afresh); ``m_id`` "table3" or "computed"; ``settings`` /
     ``headline`` override grids / headline settings per method (small test configurations).
     θ^pseudo and Φ* come from ``pseudo_true_path`` / ``optimum_path`` (default
@@ -916,7 +959,9 @@ def reproduce(
     todo = [t for t in tasks if t.key not in done]
     spec = _ContextSpec(m_id, tuple(float(v) for v in theta_ref), subset, phi_ref)
     t_tasks = time.perf_counter()
-    _run_tasks(todo, spec, runs_path, workers=workers, progress=progress)
+    execution = _run_tasks(
+        todo, spec, runs_path, workers=workers, progress=progress, scheduler=scheduler, client=client, retries=retries
+    )
     task_seconds = time.perf_counter() - t_tasks
 
     wanted = {t.key for t in tasks}
@@ -1000,6 +1045,7 @@ def reproduce(
         "task_seconds": task_seconds,
         "wall_seconds": time.perf_counter() - t_start,
         "workers": workers,
+        "execution": execution,
         "runs": runs,
         "seed0": seed0,
         "methods": list(methods),
@@ -1029,6 +1075,7 @@ def reproduce(
             "task_seconds": task_seconds,
             "wall_seconds": summary["wall_seconds"],
             "workers": workers,
+            "execution": execution,
         },
     ]
     _write_json(out / "summary.json", summary)
@@ -1037,7 +1084,19 @@ def reproduce(
     return {**summary, "table4": {m: {k: v for k, v in st.items() if k != "grid"} for m, st in table4.items()}}
 
 
-def _run_tasks(todo: Sequence[Task], spec: _ContextSpec, runs_path: Path, *, workers: int, progress: bool) -> None:
+def _run_tasks(
+    todo: Sequence[Task],
+    spec: _ContextSpec,
+    runs_path: Path,
+    *,
+    workers: int,
+    progress: bool,
+    scheduler: str | None = None,
+    client: Any = None,
+    retries: int = 3,
+) -> dict[str, Any]:
+    """Run ``todo``, appending each record to ``runs_path`` as it finishes; returns how it ran
+    (backend, workers lost and tasks re-run on Dask)."""
     from rich.progress import (
         BarColumn,
         MofNCompleteColumn,
@@ -1047,8 +1106,16 @@ def _run_tasks(todo: Sequence[Task], spec: _ContextSpec, runs_path: Path, *, wor
         TimeRemainingColumn,
     )
 
+    dask = client is not None or scheduler is not None
+    execution: dict[str, Any] = {
+        "backend": ("dask " + (scheduler or "client")) if dask else ("serial" if workers <= 1 else "processes"),
+        "workers": workers,
+        "workers_lost": 0,
+        "tasks_retried": 0,
+        "notes": [],
+    }
     if not todo:
-        return
+        return execution
     columns = (
         TextColumn("{task.description}"),
         BarColumn(),
@@ -1064,35 +1131,56 @@ def _run_tasks(todo: Sequence[Task], spec: _ContextSpec, runs_path: Path, *, wor
             fh.flush()
             bar.advance(tid)
 
+        wspec = replace(spec, threads=1)  # one numba thread per worker process: ``workers`` cores in all
+        if dask:
+            from .engine import ExecutionReport, execute
+
+            report = ExecutionReport(backend="dask")
+            with _single_threaded_children():
+                items = [(wspec, t) for t in todo]
+                for _, rec in execute(
+                    _run_on_cluster, items, scheduler=scheduler, workers=workers, retries=retries, report=report,
+                    client=client,
+                ):
+                    emit(rec)
+            execution |= {"workers_lost": report.workers_lost, "tasks_retried": report.retried,
+                          "notes": list(report.notes)}
+            return execution
         if workers <= 1:
             import numba
 
             prev = numba.get_num_threads()
             # one numba thread: a parallel region over 2 experiments is much slower on a busy machine
-            _init_worker(replace(spec, threads=1))
+            _init_worker(wspec)
             assert _CTX is not None
             try:
                 for t in todo:
                     emit(run_task(_CTX, t))
             finally:
                 numba.set_num_threads(prev)
-            return
+            return execution
         ctx = multiprocessing.get_context("spawn")
-        wspec = replace(spec, threads=1)  # one numba thread per worker process: ``workers`` cores in all
-        env_before = os.environ.get("OMP_NUM_THREADS")
-        os.environ.setdefault("OMP_NUM_THREADS", "1")
-        try:
-            with ProcessPoolExecutor(
-                max_workers=workers, mp_context=ctx, initializer=_init_worker, initargs=(wspec,)
-            ) as pool:
-                futures = [pool.submit(_run_in_worker, t) for t in todo]
-                try:
-                    for fut in as_completed(futures):
-                        emit(fut.result())
-                except BaseException:
-                    for f in futures:
-                        f.cancel()
-                    raise
-        finally:
-            if env_before is None:
-                os.environ.pop("OMP_NUM_THREADS", None)
+        with _single_threaded_children(), ProcessPoolExecutor(
+            max_workers=workers, mp_context=ctx, initializer=_init_worker, initargs=(wspec,)
+        ) as pool:
+            futures = [pool.submit(_run_in_worker, t) for t in todo]
+            try:
+                for fut in as_completed(futures):
+                    emit(fut.result())
+            except BaseException:
+                for f in futures:
+                    f.cancel()
+                raise
+    return execution
+
+
+@contextmanager
+def _single_threaded_children() -> Iterator[None]:
+    """``OMP_NUM_THREADS=1`` (unless set) for the worker processes started inside: one core each."""
+    before = os.environ.get("OMP_NUM_THREADS")
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    try:
+        yield
+    finally:
+        if before is None:
+            os.environ.pop("OMP_NUM_THREADS", None)

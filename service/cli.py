@@ -124,17 +124,23 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     if args.what == "scaling":
         from igbt_core.benchmarks.scaling import bench_scaling
 
-        data = bench_scaling(runs=args.runs)
+        data = bench_scaling(runs=args.runs, repeats=args.repeats)
 
         def human_scaling(d: dict[str, Any]) -> str:
+            med, sp = d["median_seconds"], d["speedup_vs_serial"]
+            label = {"serial": "in process, serial", "pool_2": "local pool, 2 procs", "dask_1": "Dask, 1 worker",
+                     "dask_2": "Dask, 2 workers"}
             return "\n".join(
                 [
-                    f"{d['runs']} × {d['method']} (N_sim {d['n_sim']}) identifications of the case study:",
-                    f"  in-process serial  {d['serial_seconds']:7.2f} s  (mean task {d['mean_task_seconds']:.3f} s)",
-                    f"  Dask, 1 worker     {d['dask_1_worker_seconds']:7.2f} s",
-                    f"  Dask, 2 workers    {d['dask_2_workers_seconds']:7.2f} s   speedup {d['speedup_2_vs_1']:.2f} ×",
-                    f"  per-task overhead  {d['per_task_overhead_ms']:7.2f} ms;"
-                    f" identical to serial: {d['identical_to_serial_1w'] and d['identical_to_serial_2w']}",
+                    f"igbt reproduce: {d['runs']} × {d['method']} (N_sim {d['n_sim']}) identifications,"
+                    f" median of {d['repeats']} (mean task {d['mean_task_seconds']:.3f} s):",
+                    *(
+                        f"  {label[k]:<20} {med[k]:7.2f} s   {sp[k]:.2f}× serial"
+                        f"   records identical to serial: {d['identical_to_serial'][k]}"
+                        for k in med
+                    ),
+                    f"  Dask 2 vs 1 worker   {d['speedup_dask_2_vs_1']:.2f}×;"
+                    f" per-task overhead {d['per_task_overhead_ms']:.2f} ms",
                 ]
             )
 
@@ -306,6 +312,12 @@ def _cmd_fit(args: argparse.Namespace) -> int:
     return 0
 
 
+def _scheduler_arg(value: str) -> str:
+    if value == "local" or (value.startswith("tcp://") and len(value) > len("tcp://")):
+        return value
+    raise argparse.ArgumentTypeError(f"expected 'local' or tcp://host:port, not {value!r}")
+
+
 def _cmd_reproduce(args: argparse.Namespace) -> int:
     from igbt_core.reproduce import reproduce
 
@@ -316,6 +328,7 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
         grid=not args.no_grid,
         matched_budget=not args.no_matched,
         workers=args.workers,
+        scheduler=args.scheduler,
         seed0=args.seed0,
     )
     _print(summary, args.json, lambda d: json.dumps(d, indent=1, default=str))
@@ -481,7 +494,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--runs", type=int, default=100)
     p.add_argument("--out", default="docs/results")
     p.add_argument("--methods", default="M1,M2,M3,M4,M5,M6")
-    p.add_argument("--workers", type=int, default=2)
+    p.add_argument("--workers", type=int, default=2,
+                   help="local worker processes (1: in this process); with --scheduler local, Dask workers")
+    p.add_argument("--scheduler", default=None, type=_scheduler_arg,
+                   help="run the tasks on Dask: 'local' (a LocalCluster on 127.0.0.1) or tcp://host:port")
     p.add_argument("--seed0", type=int, default=0)
     p.add_argument("--no-grid", action="store_true", help="only the headline settings, not the N_sim grid")
     p.add_argument("--no-matched", action="store_true", help="skip the equal-N_eval comparison")

@@ -1,99 +1,101 @@
-"""Scaling on Dask: Monte-Carlo identifications on 1 vs 2 local workers, and the per-task overhead.
+"""Scaling of the Monte-Carlo study: ``reproduce`` in process, on a local process pool, and on Dask.
 
-The tasks are M5 identifications (N_sim = 300, N_ref = 10) of the case study with seeds
-``0 … runs−1`` — a slice of ``igbt reproduce``. Measured in one run: in-process serial, a Dask
-``LocalCluster`` with 1 worker and with 2 workers (single-threaded processes on loopback), and
-the round-trip cost of trivial tasks on the 2-worker cluster, from which the wall time on a
-larger cluster can be estimated as ``runs × task_seconds / workers + runs × overhead``.
+The study is a slice of ``igbt reproduce``: ``runs`` M5 identifications (N_sim = ``n_sim``,
+N_ref = 10, seeds ``0 … runs−1``) of the case study, run through :func:`igbt_core.reproduce.reproduce`
+itself on each backend, ``repeats`` times, in one process so every figure has its baseline from
+the same run:
+
+* in process, serial (``workers=1``) — the baseline;
+* the local spawn pool with 2 processes (``workers=2``);
+* a Dask ``LocalCluster`` (single-threaded worker processes on 127.0.0.1) with 1 and with 2
+  workers, each warmed first (context and kernels loaded on every worker).
+
+Reported: the task-phase wall time per backend (median over repeats), the 2-vs-1-worker ratio on
+Dask and the ratios against serial, whether the records equal the serial ones (seeds → same
+numbers), and the Dask round-trip cost of trivial tasks, from which the wall time on a larger
+cluster can be estimated as ``runs × task_seconds / workers + runs × overhead``.
 """
 
 from __future__ import annotations
 
+import json
+import tempfile
 import time
-from functools import cache
+from pathlib import Path
+from statistics import median
 from typing import Any
 
-import numpy as np
-
-__all__ = ["bench_scaling", "mc_task"]
-
-
-@cache
-def _problem() -> Any:
-    from .. import casestudy as cs
-    from ..models.builtin import fedbatch
-    from ..noise import NoiseModel
-    from ..problem import Problem, measurements_from_tables
-
-    data = cs.load_data("noisy")
-    meas = measurements_from_tables({k: v for k, v in data.items() if k in ("AV1", "AV2")})
-    return Problem(fedbatch(), cs.experiments(), meas, NoiseModel.case_study())
-
-
-def mc_task(task: tuple[str, int, int]) -> dict[str, Any]:
-    """One Monte-Carlo run: (method, N_sim, seed) → objective, N_eval, θ (reproducible by seed)."""
-    import numba
-
-    from .. import casestudy as cs
-    from ..methods import identify, preset
-
-    numba.set_num_threads(1)  # one core per task: the parallelism is across tasks
-    method, n_sim, seed = task
-    t0 = time.perf_counter()
-    res = identify(
-        _problem(),
-        preset(method, n_sim=n_sim),
-        np.random.default_rng(seed),
-        m_id=cs.case_study().m_id_table3,
-        seed=seed,
-    )
-    return {
-        "seed": seed,
-        "objective": res.objective,
-        "n_eval": res.n_eval,
-        "theta": res.theta.tolist(),
-        "seconds": time.perf_counter() - t0,
-    }
+__all__ = ["bench_scaling"]
 
 
 def _noop(x: int) -> int:
     return x
 
 
-def bench_scaling(runs: int = 20, method: str = "M5", n_sim: int = 300, overhead_tasks: int = 200) -> dict[str, Any]:
-    from ..engine import ExecutionReport, dask_client, execute
+def _records(out: Path) -> dict[tuple[str, str, int], Any]:
+    recs = {}
+    for line in (out / "runs.jsonl").read_text().splitlines():
+        r = json.loads(line)
+        r.pop("seconds", None)
+        recs[(r["method"], r["setting"], r["seed"])] = r
+    return recs
 
-    tasks = [(method, n_sim, s) for s in range(runs)]
-    mc_task(tasks[0])  # compile / load kernels in this process
-    out: dict[str, Any] = {"runs": runs, "method": method, "n_sim": n_sim}
 
-    t0 = time.perf_counter()
-    serial = dict(execute(mc_task, tasks))
-    out["serial_seconds"] = time.perf_counter() - t0
-    results = {}
-    for workers in (1, 2):
-        client = dask_client("local", workers=workers)
+def bench_scaling(
+    runs: int = 10, method: str = "M5", n_sim: int = 300, repeats: int = 3, overhead_tasks: int = 200
+) -> dict[str, Any]:
+    from ..engine import dask_client, execute
+    from ..reproduce import reproduce, warm_workers
+
+    setting = {method: {"n_sim": n_sim}}
+    common: dict[str, Any] = {
+        "runs": runs, "methods": (method,), "grid": False, "matched_budget": False, "headline": setting,
+        "figures": False, "progress": False, "resume": False,
+    }
+    times: dict[str, list[float]] = {"serial": [], "pool_2": [], "dask_1": [], "dask_2": []}
+    identical: dict[str, bool] = {k: True for k in times}
+    overhead: list[float] = []
+    mean_task: list[float] = []
+    with tempfile.TemporaryDirectory(prefix="igbt-scaling-") as tmp:
+        root = Path(tmp)
+        reproduce(root / "warm", **{**common, "runs": 1}, workers=1)  # kernels compiled / loaded in this process
+        clients = {w: dask_client("local", workers=w) for w in (1, 2)}
         try:
-            client.run(mc_task, tasks[0])  # warm every worker (kernels from the disk cache)
-            rep = ExecutionReport(backend="dask")
-            t0 = time.perf_counter()
-            res = dict(execute(mc_task, tasks, client=client, report=rep))
-            results[workers] = time.perf_counter() - t0
-            if workers == 2:
+            for c in clients.values():
+                warm_workers(c)
+            for rep in range(repeats):
+                base = root / f"serial{rep}"
+                times["serial"].append(reproduce(base, **common, workers=1)["task_seconds"])
+                ref = _records(base)
+                lines = (base / "runs.jsonl").read_text().splitlines()
+                mean_task.append(sum(json.loads(ln)["seconds"] for ln in lines) / len(lines))
+                runs_by: dict[str, tuple[Path, dict[str, Any]]] = {
+                    "pool_2": (root / f"pool{rep}", {"workers": 2}),
+                    "dask_1": (root / f"d1{rep}", {"client": clients[1], "workers": 1}),
+                    "dask_2": (root / f"d2{rep}", {"client": clients[2], "workers": 2}),
+                }
+                for name, (out, kw) in runs_by.items():
+                    times[name].append(reproduce(out, **common, **kw)["task_seconds"])
+                    identical[name] &= _records(out) == ref
                 t1 = time.perf_counter()
-                dict(execute(_noop, list(range(overhead_tasks)), client=client))
-                out["per_task_overhead_ms"] = (time.perf_counter() - t1) / overhead_tasks * 1e3
-            same = all(
-                res[i]["objective"] == serial[i]["objective"] and res[i]["theta"] == serial[i]["theta"]
-                for i in range(runs)
-            )
-            out[f"identical_to_serial_{workers}w"] = same
+                dict(execute(_noop, list(range(overhead_tasks)), client=clients[2]))
+                overhead.append((time.perf_counter() - t1) / overhead_tasks * 1e3)
         finally:
-            cluster = client.cluster
-            client.close()
-            cluster.close()
-    out["dask_1_worker_seconds"] = results[1]
-    out["dask_2_workers_seconds"] = results[2]
-    out["speedup_2_vs_1"] = results[1] / results[2]
-    out["mean_task_seconds"] = float(np.mean([r["seconds"] for r in serial.values()]))
-    return out
+            for c in clients.values():
+                cluster = c.cluster
+                c.close()
+                cluster.close()
+    med = {k: median(v) for k, v in times.items()}
+    return {
+        "runs": runs,
+        "method": method,
+        "n_sim": n_sim,
+        "repeats": repeats,
+        "seconds": times,
+        "median_seconds": med,
+        "speedup_dask_2_vs_1": med["dask_1"] / med["dask_2"],
+        "speedup_vs_serial": {k: med["serial"] / v for k, v in med.items()},
+        "identical_to_serial": identical,
+        "per_task_overhead_ms": median(overhead),
+        "mean_task_seconds": median(mean_task),
+    }

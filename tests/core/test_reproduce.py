@@ -122,6 +122,79 @@ def test_same_seed_same_records_for_1_and_2_workers(
     assert _records(out1 / "runs.jsonl") == _records(tmp_path / "runs.jsonl")
 
 
+@pytest.fixture(scope="module")
+def cluster_client() -> Any:
+    """A Dask LocalCluster of 2 single-threaded worker processes on 127.0.0.1."""
+    from igbt_core.engine import dask_client
+
+    c = dask_client("local", workers=2)
+    yield c
+    cluster = c.cluster
+    c.close()
+    cluster.close()
+
+
+def test_dask_scheduler_gives_the_local_records(
+    first_run: tuple[Path, dict[str, Any]], refs: dict[str, Path], tmp_path: Path, cluster_client: Any
+) -> None:
+    """``scheduler="tcp://…"`` (what ``igbt reproduce --scheduler`` passes) runs every task on
+    the cluster; the records equal the in-process run's (same seeds)."""
+    out1, _ = first_run
+    address = cluster_client.scheduler.address
+    assert address.startswith("tcp://127.0.0.1:")
+    summary = reproduce(tmp_path, scheduler=address, figures=False, **SMALL, **refs)
+    assert summary["tasks_run"] == summary["tasks_total"] == 10
+    assert summary["execution"]["backend"] == f"dask {address}"
+    assert summary["execution"]["workers_lost"] == 0
+    assert _records(out1 / "runs.jsonl") == _records(tmp_path / "runs.jsonl")
+
+
+def test_dask_worker_death_mid_study_is_survived_and_reported(
+    first_run: tuple[Path, dict[str, Any]], refs: dict[str, Path], tmp_path: Path, cluster_client: Any
+) -> None:
+    """A worker SIGKILLed while the study runs: its tasks are re-run elsewhere, every record is
+    still the in-process one, and ``summary.json`` reports the loss."""
+    import os
+    import signal
+    import threading
+    import time
+
+    out1, _ = first_run
+    cluster_client.wait_for_workers(2, timeout=60)
+    victim = next(iter(cluster_client.run(os.getpid).values()))
+    runs = tmp_path / "runs.jsonl"
+    killed: list[int] = []
+
+    def kill_after_first_record() -> None:
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline:
+            if runs.exists() and runs.read_text().count("\n") >= 1:
+                os.kill(victim, signal.SIGKILL)
+                killed.append(len(runs.read_text().splitlines()))
+                return
+            time.sleep(0.02)
+
+    threading.Thread(target=kill_after_first_record, daemon=True).start()
+    summary = reproduce(tmp_path, client=cluster_client, figures=False, **SMALL, **refs)
+    assert killed and killed[0] < 10, "the worker was killed while tasks were left"
+    assert summary["tasks_run"] == 10
+    assert summary["execution"]["workers_lost"] >= 1 and summary["execution"]["notes"]
+    assert json.loads((tmp_path / "summary.json").read_text())["execution"]["workers_lost"] >= 1
+    recs = _records(runs)
+    assert len(runs.read_text().splitlines()) == 10  # each task recorded once
+    assert recs == _records(out1 / "runs.jsonl")
+    cluster_client.wait_for_workers(2, timeout=60)  # the nanny restarted it
+
+
+def test_cli_rejects_a_bad_scheduler(capsys: pytest.CaptureFixture[str]) -> None:
+    from service.cli import main
+
+    with pytest.raises(SystemExit) as exc:
+        main(["reproduce", "--scheduler", "http://example.org"])
+    assert exc.value.code == 2
+    assert "--scheduler" in capsys.readouterr().err
+
+
 @pytest.mark.parametrize("method", ["M1", "M2", "M3", "M4", "M5", "M6"])
 @pytest.mark.parametrize("budget", [300, 600, 1200, 2400])
 def test_matched_config_fits_budget(method: str, budget: int) -> None:
