@@ -9,8 +9,9 @@ from contextlib import asynccontextmanager
 from fastapi import FastAPI
 
 from .admin import ensure_study
+from .changes import ChangeFeed, PgListener
 from .compute import ComputeExecutor, default_config
-from .db import make_engine, make_sessionmaker, run_migrations
+from .db import is_sqlite, make_engine, make_sessionmaker, run_migrations
 from .errors import install_error_handlers
 from .logs import configure_logging
 from .metrics import Metrics
@@ -56,12 +57,16 @@ def create_app(settings: Settings | None = None) -> FastAPI:
 
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        listener = PgListener(settings.database_url, app.state.changes).start() if not is_sqlite(engine) else None
+        app.state.pg_listener = listener
         if settings.inprocess_worker:
-            app.state.worker = Worker(settings, engine=engine, metrics=metrics)
+            app.state.worker = Worker(settings, engine=engine, metrics=metrics, on_change=app.state.changes.notify)
             app.state.worker.start()
         try:
             yield
         finally:
+            if listener is not None:
+                listener.stop()
             if app.state.worker is not None:
                 app.state.worker.stop()
                 app.state.worker = None
@@ -75,6 +80,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.state.write_sessions = write_sessions
     app.state.metrics = metrics
     app.state.worker = None
+    app.state.changes = ChangeFeed()
     app.state.predictor = ComputeExecutor(settings.compute_isolation)
     app.state.default_study_id = (
         ensure_study(write_sessions, settings.default_study_name, default_config()) if settings.no_auth else None

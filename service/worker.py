@@ -24,6 +24,7 @@ from typing import Any
 from sqlalchemy import Engine
 
 from . import jobs, store
+from .changes import notify_in_transaction
 from .compute import ComputeExecutor, online_available, run_diagnose, run_reidentify
 from .db import make_engine, make_sessionmaker, run_migrations, write_session
 from .logs import configure_logging
@@ -56,8 +57,8 @@ class Worker:
 
     def __init__(self, settings: Settings, *, engine: Engine | None = None, compute: Compute | None = None,
                  metrics: Metrics | None = None, worker_id: str | None = None,
-                 executor: ComputeExecutor | None = None, diagnose: Callable[..., dict[str, Any]] | None = None
-                 ) -> None:
+                 executor: ComputeExecutor | None = None, diagnose: Callable[..., dict[str, Any]] | None = None,
+                 on_change: Callable[[str], None] | None = None) -> None:
         self.settings = settings
         self.engine = engine or make_engine(settings.database_url)
         self._read, self._write = make_sessionmaker(self.engine)
@@ -66,13 +67,23 @@ class Worker:
         self._default_compute = compute is None
         self.metrics = metrics
         self.worker_id = worker_id or f"{socket.gethostname()}:{os.getpid()}:{uuid.uuid4().hex[:6]}"
-        self.executor = executor or ComputeExecutor(settings.compute_isolation)
+        self.executor = executor or ComputeExecutor(settings.compute_isolation, nice=settings.compute_nice)
         self._stop = threading.Event()
         self._wake = threading.Event()
         self._thread: threading.Thread | None = None
         self._warned = False
         self._lost: set[int] = set()
         self._last_beat: dict[int, float] = {}
+        self._on_change = on_change  # the app's ChangeFeed.notify for an in-process worker
+
+    def _changed(self, session: Any, study_id: str) -> None:
+        """Inside the transaction that changes ``study_id``'s job or results: NOTIFY (PostgreSQL,
+        sent on commit) for other processes' long-polls; :meth:`_announce` after the commit."""
+        notify_in_transaction(session, study_id)
+
+    def _announce(self, study_id: str) -> None:
+        if self._on_change is not None:
+            self._on_change(study_id)
 
     # ------------------------------------------------------------------------------ lifecycle
     def start(self) -> threading.Thread:
@@ -121,11 +132,14 @@ class Worker:
             job = jobs.claim(session, self.worker_id)
             if job is None:
                 return False
+            self._changed(session, job.study_id)
             snap = self._snapshot(session, job)
             if snap is None:  # nothing to do (a diagnosis without an ok estimate, or already made)
                 jobs.complete(session, job, job.requested_revision)
                 log.info("job had nothing to do", extra={"job_id": job.pk, "study_id": job.study_id})
-                return True
+        self._announce(job.study_id)
+        if snap is None:
+            return True
         self._run(job, snap)
         return True
 
@@ -135,8 +149,11 @@ class Worker:
                                            max_attempts=self.settings.job_max_attempts)
             for pk, study_id, status, revision, kind in recovered:
                 log.warning("stale job recovered", extra={"job_id": pk, "study_id": study_id, "status": status})
+                self._changed(session, study_id)
                 if status == "failed" and revision is not None:
                     self._store_failure(session, study_id, revision, "worker lost (no heartbeat)", pk, kind=kind)
+        for study_id in {r[1] for r in recovered}:
+            self._announce(study_id)
         return len(recovered)
 
     @staticmethod
@@ -207,9 +224,11 @@ class Worker:
             with write_session(self._write) as session:
                 status = jobs.fail(session, job, message, max_attempts=self.settings.job_max_attempts,
                                    backoff_seconds=self.settings.job_retry_backoff_seconds)
+                self._changed(session, job.study_id)
                 if status == "failed":
                     self._store_failure(session, job.study_id, snap.revision, message, job.pk,
                                         model_version=snap.model_version, kind=snap.kind)
+            self._announce(job.study_id)
         finally:
             if self.metrics:
                 self.metrics.job_seconds.labels(outcome=outcome).observe(time.monotonic() - started)
@@ -259,6 +278,8 @@ class Worker:
                 return "lost"
             store.put_estimate(session, job.study_id, snap.model_version, snap.revision, status, body, None, job.pk)
             store.put_online_state(session, job.study_id, snap.model_version, snap.revision, state)
+            self._changed(session, job.study_id)
+        self._announce(job.study_id)
         return status
 
     def _store_diagnosis(self, job: jobs.ClaimedJob, snap: Snapshot, body: dict[str, Any]) -> str:
@@ -268,6 +289,8 @@ class Worker:
                 session.rollback()
                 return "lost"
             store.put_diagnostics(session, job.study_id, snap.model_version, snap.revision, "ok", body, None, job.pk)
+            self._changed(session, job.study_id)
+        self._announce(job.study_id)
         return "ok"
 
     def _store_failure(self, session: Any, study_id: str, revision: int, message: str, job_pk: int,

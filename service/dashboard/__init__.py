@@ -20,7 +20,6 @@ Everything the page shows comes from the key-scoped API with the key the user ty
 
 from __future__ import annotations
 
-import asyncio
 import functools
 import gzip
 import importlib.util
@@ -153,6 +152,7 @@ def study_state(request: Request, study_id: str) -> dict[str, Any]:
 @router.get("/dashboard/events")
 async def events(request: Request, principal: ReadAuth, settings: SettingsDep) -> StreamingResponse:
     """Server-sent events: ``state`` now and on every change, a comment line as heartbeat."""
+    changes = request.app.state.changes
     first = await run_in_threadpool(study_state, request, principal.study_id)
     interval = max(settings.long_poll_interval_seconds, 0.25)
     lifetime = max(settings.long_poll_max_seconds, 1.0)
@@ -161,10 +161,13 @@ async def events(request: Request, principal: ReadAuth, settings: SettingsDep) -
         last = first
         yield f"retry: 2000\nevent: state\ndata: {json.dumps(first)}\n\n"
         started = beat = time.monotonic()
+        since = -1  # the first pass re-reads at once (a change between ``first`` and here)
         while time.monotonic() - started < lifetime:
-            await asyncio.sleep(interval)
+            if since >= 0:  # wake on a change of this study; the interval is the fallback poll
+                await changes.wait(principal.study_id, since, interval)
             if await request.is_disconnected():
                 return
+            since = changes.version(principal.study_id)
             state = await run_in_threadpool(study_state, request, principal.study_id)
             if state != last:
                 last, beat = state, time.monotonic()

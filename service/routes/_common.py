@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import time
 from typing import Any
 
 from fastapi import Request
@@ -44,7 +45,27 @@ def experiments_public(session: Session, exps: list[Experiment]) -> list[Experim
     return [_public(e, *stats[e.pk]) for e in exps]
 
 
-def wake_worker(request: Request) -> None:
+def wake_worker(request: Request, study_id: str) -> None:
+    """After a committed change of ``study_id``: wake the in-process worker (new work may be
+    queued) and the long-polls/event streams of that study (see :mod:`service.changes`)."""
     worker = getattr(request.app.state, "worker", None)
     if worker is not None:
         worker.wake()
+    changes = getattr(request.app.state, "changes", None)
+    if changes is not None:
+        changes.notify(study_id)
+
+
+def change_version(request: Request, study_id: str) -> int:
+    """The study's change counter: read it *before* reading the store, then pass it to
+    :func:`wait_for_change`."""
+    return int(request.app.state.changes.version(study_id))
+
+
+async def wait_for_change(request: Request, study_id: str, since: int, deadline: float) -> None:
+    """Sleep until the study changes (in-process notification, or PostgreSQL NOTIFY from another
+    process), the poll interval passes (the fallback for changes made elsewhere on SQLite), or
+    ``deadline`` (``time.monotonic()``) is reached."""
+    settings = request.app.state.settings
+    timeout = min(settings.long_poll_interval_seconds, max(deadline - time.monotonic(), 0.0))
+    await request.app.state.changes.wait(study_id, since, timeout)

@@ -3,7 +3,6 @@ physical effect is missing? Computed by workers as ``diagnose`` jobs, never in t
 
 from __future__ import annotations
 
-import asyncio
 import time
 from datetime import UTC
 from typing import Annotated, Any
@@ -18,7 +17,7 @@ from ..db import read_session, write_session
 from ..deps import ReadAuth, SettingsDep
 from ..errors import NoEstimateError, error_responses
 from ..schemas import DiagnosticsPublic, JobPublic
-from ._common import wake_worker
+from ._common import change_version, wait_for_change, wake_worker
 
 router = APIRouter(tags=["diagnostics"], responses=error_responses(422))
 
@@ -69,7 +68,7 @@ def _enqueue(request: Request, study_id: str, revision: int) -> None:
     with write_session(request.app.state.write_sessions) as session:
         study = store.lock_study(session, study_id)
         jobs.enqueue(session, study.id, revision, kind=jobs.DIAGNOSE)
-    wake_worker(request)
+    wake_worker(request, study_id)
 
 
 @router.get("/diagnostics", response_model=DiagnosticsPublic, responses=error_responses(401, 409, 422))
@@ -86,10 +85,11 @@ async def get_diagnostics(request: Request, principal: ReadAuth, settings: Setti
     estimate and none is being computed."""
     deadline = time.monotonic() + min(wait, settings.long_poll_max_seconds)
     while True:
+        since = change_version(request, principal.study_id)
         body, enqueue = await run_in_threadpool(load_diagnostics, request, principal.study_id)
         if enqueue is not None:
             await run_in_threadpool(_enqueue, request, principal.study_id, enqueue)
             body, _ = await run_in_threadpool(load_diagnostics, request, principal.study_id)
         if body["status"] != "pending" or time.monotonic() >= deadline or await request.is_disconnected():
             return JSONResponse(jsonable(body))
-        await asyncio.sleep(min(settings.long_poll_interval_seconds, max(deadline - time.monotonic(), 0.0)))
+        await wait_for_change(request, principal.study_id, since, deadline)

@@ -19,7 +19,7 @@ from ..deps import PredictorDep, ReadAuth, SettingsDep
 from ..errors import ComputeTimeoutError, InputValidationError, NoEstimateError, UnavailableError, error_responses
 from ..schemas import EstimatePublic, JobPublic, PredictPublic, PredictRequest
 from ..validation import check_past_unchanged, validate_experiment
-from ._common import experiment_or_404, spec_of
+from ._common import change_version, experiment_or_404, spec_of, wait_for_change
 
 router = APIRouter(tags=["estimate"], responses=error_responses(422))
 log = logging.getLogger("igbt.service")
@@ -62,11 +62,12 @@ async def get_estimate(request: Request, principal: ReadAuth, settings: Settings
     the latest estimate as it is (check ``revision``)."""
     deadline = time.monotonic() + min(wait, settings.long_poll_max_seconds)
     while True:
+        since = change_version(request, principal.study_id)
         body = await run_in_threadpool(load_estimate, request, principal.study_id)
         reached = min_revision is None or (body["revision"] is not None and body["revision"] >= min_revision)
         if reached or time.monotonic() >= deadline or await request.is_disconnected():
             return JSONResponse(jsonable(body))
-        await asyncio.sleep(min(settings.long_poll_interval_seconds, max(deadline - time.monotonic(), 0.0)))
+        await wait_for_change(request, principal.study_id, since, deadline)
 
 
 def _predict_args(request: Request, study_id: str, experiment_id: str, body: PredictRequest) -> tuple[Any, ...]:

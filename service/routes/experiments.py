@@ -54,7 +54,7 @@ def create_experiment(body: ExperimentCreate, principal: WriteAuth, writer: Writ
         store.add_experiment(session, exp, revision)
         jobs.enqueue(session, study.id, revision)
         out = experiment_public(session, exp)
-    wake_worker(request)
+    wake_worker(request, principal.study_id)
     response.headers["Location"] = f"/experiments/{body.id}"
     return out
 
@@ -99,7 +99,7 @@ def replace_experiment(experiment_id: str, body: ExperimentUpdate, principal: Wr
             store.add_inputs_version(session, exp, t_latest, revision)
         jobs.enqueue(session, study.id, revision)
         out = experiment_public(session, exp)
-    wake_worker(request)
+    wake_worker(request, principal.study_id)
     return out
 
 
@@ -136,5 +136,5 @@ def update_inputs(experiment_id: str, body: InputsUpdate, principal: WriteAuth, 
                 store.add_inputs_version(session, exp, t_latest, revision)
             jobs.enqueue(session, study.id, revision)
         out = experiment_public(session, exp)
-    wake_worker(request)
+    wake_worker(request, principal.study_id)
     return out

@@ -88,7 +88,7 @@ def post_measurements(experiment_id: str, body: MeasurementsCreate, principal: W
         return JSONResponse(answer, status_code=code, headers=headers)
     metrics.ingest_seconds.observe(time.perf_counter() - started)
     if n_new:
-        wake_worker(request)
+        wake_worker(request, principal.study_id)
     return JSONResponse(answer, status_code=202)
 
 

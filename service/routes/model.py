@@ -172,7 +172,7 @@ def add_effect(body: EffectRequest, principal: WriteAuth, writer: WriterDep, set
             new = store.add_model_version(session, study, new_json, new_spec.content_hash(), _note(new_spec, req))
             revision = _make_current(session, study, new.version)
             out = _change(new, revision)
-        wake_worker(request)
+        wake_worker(request, principal.study_id)
         response.headers["Location"] = f"/model/versions/{out.version}"
         return out
     raise ConflictError("the model changed while the effect was being applied; retry", field="model")
@@ -192,5 +192,5 @@ def activate_version(version: VersionPath, principal: WriteAuth, writer: WriterD
         if study.model_version == version:
             return _change(mv, study.revision)
         out = _change(mv, _make_current(session, study, version))
-    wake_worker(request)
+    wake_worker(request, principal.study_id)
     return out
