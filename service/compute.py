@@ -12,6 +12,7 @@ import importlib.util
 import json
 import math
 import multiprocessing
+import os
 import re
 import threading
 from collections.abc import Callable, Mapping, Sequence
@@ -268,12 +269,19 @@ def run_predict(config_json: Mapping[str, Any], spec_json: Mapping[str, Any], es
 
 
 # ------------------------------------------------------------------------------------- executor
+def _lower_priority(nice: int) -> None:
+    """Child-process initializer: background compute yields the CPU to the request path."""
+    if nice > 0 and hasattr(os, "nice"):
+        os.nice(nice)
+
+
 class ComputeExecutor:
     """Runs compute off the request and worker threads: in one child process (default, so numba
     never holds the API's GIL and a crash cannot take the service down) or in one thread."""
 
-    def __init__(self, isolation: str = "process") -> None:
+    def __init__(self, isolation: str = "process", nice: int = 0) -> None:
         self.isolation = isolation
+        self.nice = nice
         self._lock = threading.Lock()
         self._pool: Executor | None = None
 
@@ -281,7 +289,8 @@ class ComputeExecutor:
         with self._lock:
             if self._pool is None:
                 if self.isolation == "process":
-                    self._pool = ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn"))
+                    self._pool = ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn"),
+                                                     initializer=_lower_priority, initargs=(self.nice,))
                 else:
                     self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="igbt-compute")
             return self._pool

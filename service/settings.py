@@ -42,6 +42,8 @@ class Settings(BaseSettings):
     # jobs and workers
     inprocess_worker: bool = True
     compute_isolation: Literal["process", "thread"] = "process"
+    # niceness of the workers' compute child: re-identification yields the CPU to ingest and reads
+    compute_nice: Annotated[int, Field(ge=0, le=19)] = 10
     worker_poll_seconds: Annotated[float, Field(gt=0)] = 0.5
     job_heartbeat_seconds: Annotated[float, Field(gt=0)] = 5.0
     job_stale_seconds: Annotated[float, Field(gt=0)] = 60.0

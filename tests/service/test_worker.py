@@ -116,3 +116,22 @@ def test_two_worker_threads_never_run_a_study_twice_at_once(database_url: str) -
         assert statuses <= {"done", "superseded"}
         assert store.queued_jobs(s) == 0
     env.app.state.engine.dispose()
+
+
+def test_the_workers_compute_child_runs_at_lower_priority() -> None:
+    """Re-identification in the worker's child process yields the CPU to the request path
+    (``compute_nice``); the predictor's executor (request path) keeps the normal priority."""
+    import os
+
+    from service.compute import ComputeExecutor
+
+    here = os.nice(0)
+    background, foreground = ComputeExecutor("process", nice=10), ComputeExecutor("process")
+    try:
+        assert background.submit(os.nice, 0).result(timeout=60) == min(here + 10, 19)
+        assert foreground.submit(os.nice, 0).result(timeout=60) == here
+    finally:
+        background.shutdown()
+        foreground.shutdown()
+    worker = Worker(make_settings("sqlite:///:memory:", compute_isolation="process"), worker_id="w")
+    assert worker.executor.nice == 10
