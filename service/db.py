@@ -8,6 +8,8 @@ transactions lock the study row (``SELECT … FOR UPDATE``) to serialise per-stu
 
 from __future__ import annotations
 
+import fcntl
+import os
 import threading
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -73,20 +75,55 @@ def make_sessionmaker(engine: Engine) -> tuple[sessionmaker[Session], sessionmak
     return read, write
 
 
-_SQLITE_WRITE_LOCKS: dict[str, threading.RLock] = {}
+class _SqliteWriteLock:
+    """Writers of one SQLite database queue on this lock in order, instead of polling SQLite's
+    file lock (its busy handler sleeps up to 100 ms between tries, which made the ingest latency
+    tail long). Threads of this process wait on an ``RLock``; processes (the API, its compute
+    child, other ``igbt worker`` processes on the host) on an ``flock`` of ``<database>.writelock``,
+    which the kernel hands over at once on release. Re-entrant within a thread."""
+
+    def __init__(self, database: str | None) -> None:
+        self._rlock = threading.RLock()
+        self._depth = 0
+        self._path = f"{database}.writelock" if database and database != ":memory:" else None
+        self._fd: int | None = None
+
+    def __enter__(self) -> None:
+        self._rlock.acquire()
+        try:
+            if self._depth == 0 and self._path is not None:
+                if self._fd is None:
+                    self._fd = os.open(self._path, os.O_RDWR | os.O_CREAT, 0o600)
+                fcntl.flock(self._fd, fcntl.LOCK_EX)
+        except BaseException:
+            self._rlock.release()
+            raise
+        self._depth += 1
+
+    def __exit__(self, *exc: object) -> None:
+        self._depth -= 1
+        try:
+            if self._depth == 0 and self._fd is not None:
+                fcntl.flock(self._fd, fcntl.LOCK_UN)
+        finally:
+            self._rlock.release()
+
+
+_SQLITE_WRITE_LOCKS: dict[tuple[int, str], _SqliteWriteLock] = {}
 _LOCKS_GUARD = threading.Lock()
 
 
-def _write_lock(factory: sessionmaker[Session]) -> threading.RLock | None:
-    """One in-process lock per SQLite database: writers of this process queue on it in order,
-    instead of polling SQLite's file lock (its busy handler sleeps up to 100 ms between tries,
-    which is what made the ingest latency tail long under concurrent posts)."""
+def _write_lock(factory: sessionmaker[Session]) -> _SqliteWriteLock | None:
+    """The write lock of the SQLite database behind ``factory`` (``None`` for other databases)."""
     bind = factory.kw.get("bind")
     if bind is None or bind.dialect.name != "sqlite":
         return None
-    key = str(bind.url)
+    key = (os.getpid(), str(bind.url))  # a lock (and its flock descriptor) per process
     with _LOCKS_GUARD:
-        return _SQLITE_WRITE_LOCKS.setdefault(key, threading.RLock())
+        if key not in _SQLITE_WRITE_LOCKS:
+            database = bind.url.database
+            _SQLITE_WRITE_LOCKS[key] = _SqliteWriteLock(str(Path(database).expanduser()) if database else None)
+        return _SQLITE_WRITE_LOCKS[key]
 
 
 @contextmanager

@@ -292,6 +292,11 @@ def latest_estimate(session: Session, study_id: str, model_version: int, *, ok_o
     return session.scalars(q.order_by(Estimate.revision.desc()).limit(1)).first()
 
 
+def get_estimate(session: Session, study_id: str, model_version: int, revision: int) -> Estimate | None:
+    return session.scalars(select(Estimate).where(
+        Estimate.study_id == study_id, Estimate.model_version == model_version, Estimate.revision == revision)).first()
+
+
 def put_estimate(session: Session, study_id: str, model_version: int, revision: int, status: str,
                  body: dict[str, Any], error: str | None, job_pk: int | None) -> None:
     """Insert (or replace) the estimate of ``(study, model_version, revision)``."""

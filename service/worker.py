@@ -1,5 +1,10 @@
-"""The worker: claims jobs (re-identification, diagnosis), runs the compute off-thread, heartbeats,
-stores results.
+"""The worker: claims jobs (re-identification, diagnosis), runs them in its compute process,
+heartbeats, and records failures.
+
+The worker thread only claims a job and fixes its plan (kind, data revision, model version) in the
+claiming transaction; reading the job's data, the compute and storing the result all happen in the
+compute child process (:func:`execute_job`), so none of that work — ORM rows, megabytes of
+screening cache, the estimate's JSON — holds the GIL of the API process serving requests.
 
 Run it in the API process (``Settings.inprocess_worker``) or as its own process
 (``python -m service.worker``, ``run_worker(settings)``); any number of workers may share one
@@ -22,11 +27,12 @@ from dataclasses import dataclass
 from typing import Any
 
 from sqlalchemy import Engine
+from sqlalchemy.orm import Session, sessionmaker
 
 from . import jobs, store
 from .changes import notify_in_transaction
 from .compute import ComputeExecutor, online_available, run_diagnose, run_reidentify
-from .db import make_engine, make_sessionmaker, run_migrations, write_session
+from .db import make_engine, make_sessionmaker, read_session, run_migrations, write_session
 from .logs import configure_logging
 from .metrics import Metrics
 from .settings import Settings
@@ -39,15 +45,100 @@ Compute = Callable[..., tuple[dict[str, Any], bytes]]
 
 
 @dataclass(frozen=True)
-class Snapshot:
-    """Everything a job needs, read in the claiming transaction. ``revision``: the data revision
-    (re-identification) or the revision of the estimate diagnosed (diagnosis)."""
+class JobPlan:
+    """What a claimed job works on, fixed in the claiming transaction. ``revision``: the data
+    revision (re-identification; measurements stored after it are not used) or the revision of
+    the estimate diagnosed (diagnosis)."""
 
     study_id: str
     revision: int
     model_version: int
-    args: tuple[Any, ...]  # for the compute function
     kind: str = jobs.REIDENTIFY
+
+
+# ------------------------------------------------------------------ the job, in the compute process
+_SESSIONS: dict[str, tuple[sessionmaker[Session], sessionmaker[Session]]] = {}
+_SESSIONS_GUARD = threading.Lock()
+
+
+def _sessions(database: str | tuple[sessionmaker[Session], sessionmaker[Session]]
+              ) -> tuple[sessionmaker[Session], sessionmaker[Session]]:
+    """(read, write) session factories: given (thread isolation), or one engine per database URL
+    and process (the compute child)."""
+    if not isinstance(database, str):
+        return database
+    with _SESSIONS_GUARD:
+        if database not in _SESSIONS:
+            _SESSIONS[database] = make_sessionmaker(make_engine(database))
+        return _SESSIONS[database]
+
+
+def _experiments(session: Session, study_id: str) -> list[dict[str, Any]]:
+    return [
+        {"id": e.exp_id, "role": e.role, "initial_state": e.initial_state, "inputs": e.inputs,
+         "constants": e.constants, "t0": e.t0, "t_end": e.t_end, "t_out": e.t_out}
+        for e in store.list_experiments(session, study_id)
+    ]
+
+
+def _job_args(session: Session, plan: JobPlan) -> tuple[Any, ...] | None:
+    """The compute's arguments for ``plan``, read in one snapshot; ``None``: nothing to do."""
+    study = store.get_study(session, plan.study_id)
+    mv = store.get_model_version(session, plan.study_id, plan.model_version)
+    if study is None or mv is None:
+        return None
+    config, spec = dict(study.config), dict(mv.spec)
+    exps = _experiments(session, plan.study_id)
+    meas = store.study_measurements(session, plan.study_id, max_revision=plan.revision)
+    if plan.kind == jobs.DIAGNOSE:
+        est = store.get_estimate(session, plan.study_id, plan.model_version, plan.revision)
+        if est is None:
+            return None
+        body = est.body if isinstance(est.body, dict) else {}
+        params = {n: (p.get("value") if isinstance(p, dict) else None)
+                  for n, p in (body.get("parameters") or {}).items()}
+        return config, spec, exps, meas, params, [int(config.get("seed", 0) or 0), int(plan.revision)]
+    state = store.get_online_state(session, plan.study_id, plan.model_version)
+    return config, spec, exps, meas, state.data if state else None
+
+
+def execute_job(database: str | tuple[sessionmaker[Session], sessionmaker[Session]], job: jobs.ClaimedJob,
+                plan: JobPlan, compute: Compute, diagnose: Callable[..., dict[str, Any]]) -> str:
+    """Run one claimed job where the compute runs: read its data, compute, store the result
+    (fenced by the claim: a lost claim stores nothing). Returns the outcome (``ok``,
+    ``insufficient_data``, ``failed``, ``lost``, ``nothing to do``); exceptions of the compute
+    propagate (the worker records the failure and retries)."""
+    read, write = _sessions(database)
+    with read_session(read) as session:
+        args = _job_args(session, plan)
+    if args is None:
+        with write_session(write) as session:
+            jobs.complete(session, job, plan.revision)
+            notify_in_transaction(session, plan.study_id)
+        return "nothing to do"
+    if plan.kind == jobs.DIAGNOSE:
+        report = diagnose(*args)
+        status, body, state = "ok", report, None
+    else:
+        body, state = compute(*args)
+        status = body.get("status", "ok")
+        if status not in ("ok", "insufficient_data"):
+            status = "failed"
+    with write_session(write) as session:
+        store.lock_study(session, plan.study_id)
+        if not jobs.complete(session, job, plan.revision):
+            session.rollback()
+            return "lost"
+        if plan.kind == jobs.DIAGNOSE:
+            store.put_diagnostics(session, plan.study_id, plan.model_version, plan.revision, "ok", body, None,
+                                  job.pk)
+        else:
+            store.put_estimate(session, plan.study_id, plan.model_version, plan.revision, status, body, None,
+                               job.pk)
+            assert state is not None
+            store.put_online_state(session, plan.study_id, plan.model_version, plan.revision, state)
+        notify_in_transaction(session, plan.study_id)
+    return status
 
 
 class Worker:
@@ -133,14 +224,14 @@ class Worker:
             if job is None:
                 return False
             self._changed(session, job.study_id)
-            snap = self._snapshot(session, job)
-            if snap is None:  # nothing to do (a diagnosis without an ok estimate, or already made)
+            plan = self._plan(session, job)
+            if plan is None:  # nothing to do (a diagnosis without an ok estimate, or already made)
                 jobs.complete(session, job, job.requested_revision)
                 log.info("job had nothing to do", extra={"job_id": job.pk, "study_id": job.study_id})
         self._announce(job.study_id)
-        if snap is None:
+        if plan is None:
             return True
-        self._run(job, snap)
+        self._run(job, plan)
         return True
 
     def recover_stale(self) -> int:
@@ -156,50 +247,25 @@ class Worker:
             self._announce(study_id)
         return len(recovered)
 
-    @staticmethod
-    def _data(session: Any, study_id: str) -> tuple[list[dict[str, Any]], list[tuple[Any, ...]]]:
-        exps = [
-            {"id": e.exp_id, "role": e.role, "initial_state": e.initial_state, "inputs": e.inputs,
-             "constants": e.constants, "t0": e.t0, "t_end": e.t_end, "t_out": e.t_out}
-            for e in store.list_experiments(session, study_id)
-        ]
-        return exps, [tuple(r) for r in store.study_measurements(session, study_id)]
-
-    def _snapshot(self, session: Any, job: jobs.ClaimedJob) -> Snapshot | None:
+    def _plan(self, session: Session, job: jobs.ClaimedJob) -> JobPlan | None:
+        """Fix what the job works on, in the claiming transaction: the newest data revision
+        (coalescing: a job reads the newest revision when it starts), or for a diagnosis the
+        latest ok estimate of the current model version (``None`` if none, or already diagnosed)."""
         study = store.get_study(session, job.study_id)
         assert study is not None
-        mv = store.get_model_version(session, study.id, study.model_version)
-        assert mv is not None
         if job.kind == jobs.DIAGNOSE:
-            return self._diagnose_snapshot(session, job, study, dict(mv.spec))
-        exps, meas = self._data(session, study.id)
-        state = store.get_online_state(session, study.id, study.model_version)
+            est = store.latest_estimate(session, study.id, study.model_version, ok_only=True)
+            if est is None:
+                return None
+            done = store.get_diagnostics(session, study.id, study.model_version, est.revision)
+            if done is not None and done.status == "ok":
+                return None
+            jobs.set_started_revision(session, job, est.revision)
+            return JobPlan(study.id, est.revision, study.model_version, kind=jobs.DIAGNOSE)
         jobs.set_started_revision(session, job, study.revision)
-        args = (dict(study.config), dict(mv.spec), exps, meas, state.data if state else None)
-        return Snapshot(study.id, study.revision, study.model_version, args)
+        return JobPlan(study.id, study.revision, study.model_version)
 
-    def _diagnose_snapshot(self, session: Any, job: jobs.ClaimedJob, study: Any,
-                           spec: dict[str, Any]) -> Snapshot | None:
-        """The latest ``ok`` estimate of the current model version (newest at start: coalescing)
-        and the data it was computed from (measurements up to its revision)."""
-        est = store.latest_estimate(session, study.id, study.model_version, ok_only=True)
-        if est is None:
-            return None
-        done = store.get_diagnostics(session, study.id, study.model_version, est.revision)
-        if done is not None and done.status == "ok":
-            return None
-        exps, _ = self._data(session, study.id)
-        meas = [tuple(r) for r in store.study_measurements(session, study.id, max_revision=est.revision)]
-        body = est.body if isinstance(est.body, dict) else {}
-        params = {n: (p.get("value") if isinstance(p, dict) else None)
-                  for n, p in (body.get("parameters") or {}).items()}
-        config = dict(study.config)
-        jobs.set_started_revision(session, job, est.revision)
-        seed = [int(config.get("seed", 0) or 0), int(est.revision)]
-        args = (config, spec, exps, meas, params, seed)
-        return Snapshot(study.id, est.revision, study.model_version, args, kind=jobs.DIAGNOSE)
-
-    def _run(self, job: jobs.ClaimedJob, snap: Snapshot) -> None:
+    def _run(self, job: jobs.ClaimedJob, snap: JobPlan) -> None:
         started = time.monotonic()
         extra = {"job_id": job.pk, "study_id": job.study_id, "revision": snap.revision, "attempt": job.attempts,
                  "kind": snap.kind}
@@ -207,14 +273,8 @@ class Worker:
         outcome = "ok"
         try:
             result = self._supervise(job, snap)
-            if result is None:
-                outcome = "lost"
-                return
-            if snap.kind == jobs.DIAGNOSE:
-                outcome = self._store_diagnosis(job, snap, result)
-            else:
-                body, state = result
-                outcome = self._store_result(job, snap, body, state)
+            outcome = "lost" if result is None else str(result)
+            self._announce(job.study_id)
         except Exception as exc:
             outcome = "error"
             if isinstance(exc, BrokenProcessPool | FutureTimeout):
@@ -235,10 +295,11 @@ class Worker:
             log.info("job finished", extra=extra | {"outcome": outcome,
                                                     "duration_ms": round(1000 * (time.monotonic() - started), 1)})
 
-    def _supervise(self, job: jobs.ClaimedJob, snap: Snapshot) -> Any:
-        """Run the compute; heartbeat while it runs. ``None`` if the claim was lost or we stop."""
-        fn = self.diagnose if snap.kind == jobs.DIAGNOSE else self.compute
-        future = self.executor.submit(fn, *snap.args)
+    def _supervise(self, job: jobs.ClaimedJob, plan: JobPlan) -> Any:
+        """Run the job in the compute process; heartbeat while it runs. ``None`` if the claim was
+        lost or we stop."""
+        database: Any = (self._read, self._write) if self.executor.isolation == "thread" else self.settings.database_url
+        future = self.executor.submit(execute_job, database, job, plan, self.compute, self.diagnose)
         deadline = time.monotonic() + self.settings.job_timeout_seconds
         while True:
             try:
@@ -266,32 +327,6 @@ class Worker:
             if not jobs.heartbeat(session, job):
                 log.warning("job claim lost", extra={"job_id": job.pk})
                 self._lost.add(job.pk)
-
-    def _store_result(self, job: jobs.ClaimedJob, snap: Snapshot, body: dict[str, Any], state: bytes) -> str:
-        status = body.get("status", "ok")
-        if status not in ("ok", "insufficient_data"):
-            status = "failed"
-        with write_session(self._write) as session:
-            store.lock_study(session, job.study_id)
-            if not jobs.complete(session, job, snap.revision):
-                session.rollback()
-                return "lost"
-            store.put_estimate(session, job.study_id, snap.model_version, snap.revision, status, body, None, job.pk)
-            store.put_online_state(session, job.study_id, snap.model_version, snap.revision, state)
-            self._changed(session, job.study_id)
-        self._announce(job.study_id)
-        return status
-
-    def _store_diagnosis(self, job: jobs.ClaimedJob, snap: Snapshot, body: dict[str, Any]) -> str:
-        with write_session(self._write) as session:
-            store.lock_study(session, job.study_id)
-            if not jobs.complete(session, job, snap.revision):
-                session.rollback()
-                return "lost"
-            store.put_diagnostics(session, job.study_id, snap.model_version, snap.revision, "ok", body, None, job.pk)
-            self._changed(session, job.study_id)
-        self._announce(job.study_id)
-        return "ok"
 
     def _store_failure(self, session: Any, study_id: str, revision: int, message: str, job_pk: int,
                        model_version: int | None = None, kind: str = jobs.REIDENTIFY) -> None:

@@ -85,6 +85,30 @@ async def test_issue6_routes_map_errors(inprocess: InProcess) -> None:
 
 
 @pytest.mark.anyio
+async def test_diagnostics_wait_times_out_with_the_pending_answer(inprocess: InProcess) -> None:
+    """An ok estimate exists but no worker runs: the first GET queues the diagnosis, ``wait``
+    long-polls with ``?wait=`` and raises WaitTimeoutError carrying the last (pending) answer."""
+    from service import store
+    from service.db import make_sessionmaker, write_session
+
+    async with aclient(inprocess) as c:
+        await c.experiments.create(AV1)
+        ack = await c.measurements.add("AV1", POINTS[0][1])
+        _, write = make_sessionmaker(inprocess.app.state.engine)
+        with write_session(write) as s:
+            store.put_estimate(s, inprocess.study.id, 1, ack.revision, "ok", {"parameters": {}}, None, None)
+        d = await c.diagnostics.get(wait=0.2)
+        assert isinstance(d, ig.Diagnostics) and d.status == "pending" and d.revision == ack.revision
+        assert d.job is not None and d.job.status == "queued" and d.model_version == 1
+        with pytest.raises(ig.WaitTimeoutError) as info:
+            await c.diagnostics.wait(timeout=0.6, poll=0.3)
+        assert info.value.diagnostics is not None and info.value.diagnostics.status == "pending"
+        assert info.value.estimate is None and "pending" in str(info.value)
+        with pytest.raises(ValueError, match="wait"):
+            await c.diagnostics.get(wait=-1)
+
+
+@pytest.mark.anyio
 async def test_errors_map_to_classes_with_type_and_field(inprocess: InProcess) -> None:
     async with ig.AsyncClient("http://igbt.test", "igbt_k_nobody_secret", transport=inprocess.transport()) as bad:
         with pytest.raises(ig.AuthenticationError) as e401:

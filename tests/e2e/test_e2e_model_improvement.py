@@ -21,14 +21,10 @@ CONFIG = {"model": "fedbatch", "n_sim": 300, "n_ref": 3}
 
 
 def _diagnostics(client: igbt_client.Client, model_version: int, timeout: float = 150.0) -> igbt_client.Diagnostics:
-    """Poll ``GET /diagnostics`` (the first call queues the diagnose job) until it is ready."""
-    deadline = time.monotonic() + timeout
-    while True:
-        d = client.diagnostics.get()
-        if d.status != "pending" and d.model_version == model_version:  # type: ignore[attr-defined]
-            return d
-        assert time.monotonic() < deadline, f"diagnostics not ready within {timeout:g} s: {d.model_dump()}"
-        time.sleep(1.0)
+    """The client's long-poll (the first call queues the diagnose job) until it is ready."""
+    d = client.diagnostics.wait(timeout, model_version=model_version)
+    assert d.status == "ok" and d.model_version == model_version, d.model_dump()
+    return d
 
 
 def _last_ok(version: igbt_client.ModelVersion) -> igbt_client.VersionError:
