@@ -16,11 +16,12 @@ States: queued → running → done | failed | superseded (a newer queued job co
 from __future__ import annotations
 
 import secrets
+from collections.abc import Sequence
 from dataclasses import dataclass
 from datetime import datetime, timedelta
 from typing import Any
 
-from sqlalchemy import and_, exists, or_, select, text, update
+from sqlalchemy import and_, exists, or_, select, text, true, update
 from sqlalchemy.orm import Session, aliased
 
 from .models import Job, Study, utcnow
@@ -75,12 +76,13 @@ def active_jobs(session: Session, study_id: str, kind: str) -> list[Job]:
     ).all())
 
 
-def _claimable(now: datetime):  # type: ignore[no-untyped-def]
+def _claimable(now: datetime, kinds: Sequence[str] | None = None):  # type: ignore[no-untyped-def]
     running = aliased(Job)
     reid = aliased(Job)
     return (
         select(Job.pk)
         .where(Job.status == "queued", Job.available_at <= now,
+               Job.kind.in_(tuple(kinds)) if kinds else true(),
                ~exists().where(and_(running.study_id == Job.study_id, running.kind == Job.kind,
                                     running.status == "running")),
                or_(Job.kind == REIDENTIFY,
@@ -91,9 +93,10 @@ def _claimable(now: datetime):  # type: ignore[no-untyped-def]
     )
 
 
-def claim(session: Session, worker_id: str, *, now: datetime | None = None) -> ClaimedJob | None:
-    """Claim the oldest available job whose study runs no job of its kind (and, for ``diagnose``,
-    has no re-identification queued or running); ``None`` if there is none.
+def claim(session: Session, worker_id: str, *, now: datetime | None = None,
+          kinds: Sequence[str] | None = None) -> ClaimedJob | None:
+    """Claim the oldest available job (of ``kinds``, default any) whose study runs no job of its
+    kind (and, for ``diagnose``, has no re-identification queued or running); ``None`` if there is none.
 
     PostgreSQL: ``SELECT … FOR UPDATE SKIP LOCKED``; SQLite: one atomic ``UPDATE … WHERE
     status='queued'`` inside the ``BEGIN IMMEDIATE`` transaction.
@@ -103,12 +106,12 @@ def claim(session: Session, worker_id: str, *, now: datetime | None = None) -> C
     values = dict(status="running", claimed_by=worker_id[:128], claim_token=token, heartbeat_at=now,
                   started_at=now, attempts=Job.attempts + 1, error=None)
     if session.get_bind().dialect.name == "postgresql":
-        pk = session.scalar(_claimable(now).with_for_update(skip_locked=True, of=Job))
+        pk = session.scalar(_claimable(now, kinds).with_for_update(skip_locked=True, of=Job))
         if pk is None:
             return None
         session.execute(update(Job).where(Job.pk == pk).values(**values))
     else:
-        sub = _claimable(now).scalar_subquery()
+        sub = _claimable(now, kinds).scalar_subquery()
         pk = session.scalar(
             update(Job).where(Job.pk == sub, Job.status == "queued").values(**values).returning(Job.pk)
         )

@@ -8,6 +8,7 @@ from contextlib import asynccontextmanager
 
 from fastapi import FastAPI
 
+from . import jobs
 from .admin import ensure_study
 from .changes import ChangeFeed, PgListener
 from .compute import ComputeExecutor, default_config
@@ -60,16 +61,22 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         listener = PgListener(settings.database_url, app.state.changes).start() if not is_sqlite(engine) else None
         app.state.pg_listener = listener
         if settings.inprocess_worker:
-            app.state.worker = Worker(settings, engine=engine, metrics=metrics, on_change=app.state.changes.notify)
-            app.state.worker.start()
+            # two lanes when diagnosis has its own: a long diagnosis never delays re-identification
+            lanes: list[tuple[str, ...] | None] = (
+                [(jobs.REIDENTIFY,), (jobs.DIAGNOSE,)] if settings.inprocess_diagnosis_lane else [None])
+            app.state.workers = [Worker(settings, engine=engine, metrics=metrics, on_change=app.state.changes.notify,
+                                        kinds=kinds) for kinds in lanes]
+            app.state.worker = app.state.workers[0]
+            for w in app.state.workers:
+                w.start()
         try:
             yield
         finally:
             if listener is not None:
                 listener.stop()
-            if app.state.worker is not None:
-                app.state.worker.stop()
-                app.state.worker = None
+            for w in app.state.workers:
+                w.stop()
+            app.state.workers, app.state.worker = [], None
             app.state.predictor.shutdown()
             engine.dispose()
 
@@ -80,6 +87,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.state.write_sessions = write_sessions
     app.state.metrics = metrics
     app.state.worker = None
+    app.state.workers = []
     app.state.changes = ChangeFeed()
     app.state.predictor = ComputeExecutor(settings.compute_isolation)
     app.state.default_study_id = (

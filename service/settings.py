@@ -42,6 +42,8 @@ class Settings(BaseSettings):
     # jobs and workers
     inprocess_worker: bool = True
     compute_isolation: Literal["process", "thread"] = "process"
+    # the in-process worker runs diagnoses in a lane (thread + compute process) of their own
+    inprocess_diagnosis_lane: bool = True
     # niceness of the workers' compute child: re-identification yields the CPU to ingest and reads
     compute_nice: Annotated[int, Field(ge=0, le=19)] = 10
     worker_poll_seconds: Annotated[float, Field(gt=0)] = 0.5

@@ -149,7 +149,7 @@ class Worker:
     def __init__(self, settings: Settings, *, engine: Engine | None = None, compute: Compute | None = None,
                  metrics: Metrics | None = None, worker_id: str | None = None,
                  executor: ComputeExecutor | None = None, diagnose: Callable[..., dict[str, Any]] | None = None,
-                 on_change: Callable[[str], None] | None = None) -> None:
+                 on_change: Callable[[str], None] | None = None, kinds: tuple[str, ...] | None = None) -> None:
         self.settings = settings
         self.engine = engine or make_engine(settings.database_url)
         self._read, self._write = make_sessionmaker(self.engine)
@@ -166,6 +166,7 @@ class Worker:
         self._lost: set[int] = set()
         self._last_beat: dict[int, float] = {}
         self._on_change = on_change  # the app's ChangeFeed.notify for an in-process worker
+        self.kinds = kinds  # job kinds this worker claims (None: all)
 
     def _changed(self, session: Any, study_id: str) -> None:
         """Inside the transaction that changes ``study_id``'s job or results: NOTIFY (PostgreSQL,
@@ -220,7 +221,7 @@ class Worker:
                 self._warned = True
             return False
         with write_session(self._write) as session:
-            job = jobs.claim(session, self.worker_id)
+            job = jobs.claim(session, self.worker_id, kinds=self.kinds)
             if job is None:
                 return False
             self._changed(session, job.study_id)

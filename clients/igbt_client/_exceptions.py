@@ -27,7 +27,7 @@ from typing import TYPE_CHECKING, Any
 import httpx
 
 if TYPE_CHECKING:
-    from ._models import Estimate
+    from ._models import Diagnostics, Estimate
 
 __all__ = [
     "APIConnectionError", "APIResponseValidationError", "APIStatusError", "APITimeoutError", "AuthenticationError",
@@ -121,12 +121,15 @@ class APIResponseValidationError(IgbtError):
 
 
 class WaitTimeoutError(IgbtError, TimeoutError):
-    """No estimate reflecting ``min_revision`` within the timeout; ``estimate`` is the last one seen."""
+    """Nothing ready within the timeout: no estimate reflecting ``min_revision`` (``estimate``: the
+    last one seen), or a diagnosis still pending (``diagnostics``: the last answer)."""
 
-    def __init__(self, message: str, *, min_revision: int, estimate: Estimate | None) -> None:
+    def __init__(self, message: str, *, min_revision: int | None, estimate: Estimate | None,
+                 diagnostics: Diagnostics | None = None) -> None:
         super().__init__(message)
         self.min_revision = min_revision
         self.estimate = estimate
+        self.diagnostics = diagnostics
 
 
 _BY_STATUS: dict[int, type[APIStatusError]] = {

@@ -219,12 +219,27 @@ class ModelVersionList(BaseResponse):
 
 
 class Diagnostics(BaseResponse):
-    """Is the model adequate? Where it fails, and the ranked candidate effects with evidence."""
+    """Is the model adequate? Where it fails, and the ranked candidate effects with evidence.
 
+    ``status``: ``pending`` (being computed: :meth:`DiagnosticsResource.wait`), ``ok`` or
+    ``failed`` (``error`` says why). ``revision``: the data revision of the diagnosed estimate;
+    ``stale``: newer data exist. The report's other fields (``tests``, ``residuals``,
+    ``validation``, ``baseline``, ``runner_up``, …) arrive as extras."""
+
+    status: str = "ok"
+    revision: int | None = None
+    model_version: int | None = None
+    data_revision: int | None = None
+    stale: bool = False
     adequate: bool | None = None
+    verdict: str | None = None
+    recommendation: str | None = None
     summary: str = ""
     failures: list[dict[str, Any]] = Field(default_factory=list)
     candidates: list[dict[str, Any]] = Field(default_factory=list)
+    error: str | None = None
+    job: Job | None = None
+    created_at: datetime | None = None
 
 
 # ----------------------------------------------------------------------------------- study, keys

@@ -48,8 +48,7 @@ def experiments_public(session: Session, exps: list[Experiment]) -> list[Experim
 def wake_worker(request: Request, study_id: str) -> None:
     """After a committed change of ``study_id``: wake the in-process worker (new work may be
     queued) and the long-polls/event streams of that study (see :mod:`service.changes`)."""
-    worker = getattr(request.app.state, "worker", None)
-    if worker is not None:
+    for worker in getattr(request.app.state, "workers", ()):
         worker.wake()
     changes = getattr(request.app.state, "changes", None)
     if changes is not None:

@@ -7,7 +7,7 @@ from datetime import timedelta
 from typing import Any
 
 import pytest
-from service_helpers import make_settings
+from service_helpers import Env, make_settings
 from sqlalchemy import select, update
 
 from service import create_study, jobs
@@ -170,3 +170,21 @@ def test_two_workers_never_claim_the_same_job(pg_schema: str) -> None:
     all_claims = claimed["w1"] + claimed["w2"]
     assert len(all_claims) == len(set(all_claims)) > len(studies)
     assert claimed["w1"] and claimed["w2"]
+
+
+def test_claim_by_kind(env: Env) -> None:
+    """A worker lane claims only its kinds; the per-study rule (a diagnosis waits for its study's
+    re-identification) still holds."""
+    with write_session(env.app.state.write_sessions) as s:
+        jobs.enqueue(s, env.study, 1)  # study A: a re-identification
+        jobs.enqueue(s, env.other_study, 1, kind=jobs.DIAGNOSE)  # study B: a diagnosis only
+        jobs.enqueue(s, env.study, 1, kind=jobs.DIAGNOSE)  # A's diagnosis waits for A's re-identification
+    with write_session(env.app.state.write_sessions) as s:
+        d = jobs.claim(s, "d", kinds=(jobs.DIAGNOSE,))
+        assert d is not None and (d.kind, d.study_id) == ("diagnose", env.other_study)
+    with write_session(env.app.state.write_sessions) as s:
+        assert jobs.claim(s, "d", kinds=(jobs.DIAGNOSE,)) is None  # A's waits
+        r = jobs.claim(s, "r", kinds=(jobs.REIDENTIFY,))
+        assert r is not None and (r.kind, r.study_id) == ("reidentify", env.study)
+    with write_session(env.app.state.write_sessions) as s:
+        assert jobs.claim(s, "r", kinds=(jobs.REIDENTIFY,)) is None

@@ -427,3 +427,39 @@ def test_migrated_job_index_allows_one_queued_job_per_kind(database_url: str) ->
     finally:
         env.client.close()
         env.app.state.engine.dispose()
+
+
+def test_a_running_diagnosis_does_not_delay_reidentification_in_its_own_lane(env: Env) -> None:
+    """Two lanes (as ``igbt serve`` runs them): while a slow diagnosis runs, newly posted data
+    are re-identified by the other lane."""
+    rev = _data(env)
+    fake = Fake()
+    release = threading.Event()
+    slow_started = threading.Event()
+    real_diagnose = fake.diagnose
+
+    def slow_diagnose(*args: Any) -> dict[str, Any]:
+        slow_started.set()
+        assert release.wait(30), "never released"
+        return real_diagnose(*args)
+
+    reid = Worker(env.settings, engine=env.app.state.engine, compute=fake.reidentify, diagnose=slow_diagnose,
+                  worker_id="reid", kinds=(jobs.REIDENTIFY,))
+    diag = Worker(env.settings, engine=env.app.state.engine, compute=fake.reidentify, diagnose=slow_diagnose,
+                  worker_id="diag", kinds=(jobs.DIAGNOSE,))
+    assert not diag.run_once()  # the diagnosis lane takes no re-identification
+    assert reid.run_once()
+    assert env.client.get("/diagnostics", headers=env.h("read")).json()["status"] == "pending"  # queued
+    assert not reid.run_once()  # nor the other way round
+    diag.start()
+    try:
+        assert slow_started.wait(30)
+        r = env.post("/experiments/AV1/measurements", {"measurements": [{"t": 7.0, "output": "c_S", "value": 19.0}]})
+        rev2 = int(r.json()["revision"])
+        assert reid.run_once()  # runs now, while the diagnosis is still running
+        est = env.client.get("/estimate", headers=env.h("read")).json()
+        assert est["status"] == "ok" and est["revision"] == rev2 > rev
+        assert not release.is_set()
+    finally:
+        release.set()
+        diag.stop()
