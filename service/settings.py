@@ -54,6 +54,8 @@ class Settings(BaseSettings):
     job_timeout_seconds: Annotated[float, Field(gt=0)] = 3600.0
     predict_timeout_seconds: Annotated[float, Field(gt=0)] = 60.0
 
+    idempotency_ttl_hours: Annotated[float, Field(gt=0)] = 168.0  # Idempotency-Key records kept this long
+    maintenance_interval_seconds: Annotated[float, Field(gt=0)] = 300.0  # workers purge expired records
     long_poll_max_seconds: Annotated[float, Field(ge=0)] = 30.0
     long_poll_interval_seconds: Annotated[float, Field(gt=0)] = 0.2
     log_level: str = "INFO"

@@ -7,9 +7,10 @@ import hmac
 import re
 import secrets
 from collections.abc import Iterable, Sequence
+from datetime import datetime
 from typing import Any
 
-from sqlalchemy import func, select, update
+from sqlalchemy import delete, func, select, update
 from sqlalchemy.orm import Session
 
 from .models import (
@@ -207,6 +208,13 @@ def get_idempotency(session: Session, study_id: str, key: str) -> IdempotencyRec
     return session.scalars(
         select(IdempotencyRecord).where(IdempotencyRecord.study_id == study_id, IdempotencyRecord.key == key)
     ).first()
+
+
+def purge_idempotency(session: Session, older_than: datetime) -> int:
+    """Delete idempotency records created before ``older_than``; returns how many. A retry with an
+    expired key is then a new request — harmless: identical measurements are stored once."""
+    res = session.execute(delete(IdempotencyRecord).where(IdempotencyRecord.created_at < older_than))
+    return int(res.rowcount or 0)  # type: ignore[attr-defined]
 
 
 def put_idempotency(session: Session, study_id: str, key: str, request_sha256: str, status_code: int,

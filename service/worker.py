@@ -24,6 +24,7 @@ from collections.abc import Callable
 from concurrent.futures import TimeoutError as FutureTimeout
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
+from datetime import timedelta
 from typing import Any
 
 from sqlalchemy import Engine
@@ -35,6 +36,7 @@ from .compute import ComputeExecutor, online_available, run_diagnose, run_reiden
 from .db import make_engine, make_sessionmaker, read_session, run_migrations, write_session
 from .logs import configure_logging
 from .metrics import Metrics
+from .models import utcnow
 from .settings import Settings
 
 __all__ = ["Worker", "run_worker"]
@@ -167,6 +169,7 @@ class Worker:
         self._last_beat: dict[int, float] = {}
         self._on_change = on_change  # the app's ChangeFeed.notify for an in-process worker
         self.kinds = kinds  # job kinds this worker claims (None: all)
+        self._last_maintenance = -float("inf")
 
     def _changed(self, session: Any, study_id: str) -> None:
         """Inside the transaction that changes ``study_id``'s job or results: NOTIFY (PostgreSQL,
@@ -198,6 +201,7 @@ class Worker:
         log.info("worker started", extra={"worker_id": self.worker_id})
         while not self._stop.is_set():
             try:
+                self._maybe_maintain()
                 ran = self.run_once()
             except Exception:
                 log.exception("worker loop error")
@@ -206,6 +210,22 @@ class Worker:
                 self._wake.wait(self.settings.worker_poll_seconds)
                 self._wake.clear()
         log.info("worker stopped", extra={"worker_id": self.worker_id})
+
+    def _maybe_maintain(self) -> None:
+        now = time.monotonic()
+        if now - self._last_maintenance >= self.settings.maintenance_interval_seconds:
+            self._last_maintenance = now
+            self.maintain()
+
+    def maintain(self) -> int:
+        """Housekeeping any worker may do: delete Idempotency-Key records older than
+        ``idempotency_ttl_hours``. Returns how many were deleted."""
+        cutoff = utcnow() - timedelta(hours=self.settings.idempotency_ttl_hours)
+        with write_session(self._write) as session:
+            n = store.purge_idempotency(session, cutoff)
+        if n:
+            log.info("expired idempotency records purged", extra={"count": n})
+        return n
 
     @property
     def compute_available(self) -> bool:

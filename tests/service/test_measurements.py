@@ -79,3 +79,36 @@ def test_ingest_latency_is_measured(env: Env) -> None:
     env.post("/experiments/AV1/measurements", {"measurements": [{"t": 1.0, "output": "c_S", "value": 1.0}]})
     text = env.client.get("/metrics").text
     assert "igbt_ingest_seconds_count 1.0" in text
+
+
+def test_idempotency_records_expire_and_a_late_retry_still_stores_nothing_twice(env: Env) -> None:
+    """Workers purge Idempotency-Key records older than ``idempotency_ttl_hours``; a retry with an
+    expired key is a new request, and the duplicate rule keeps it from storing anything again."""
+    from datetime import timedelta
+
+    from sqlalchemy import func, update
+
+    from service import Worker
+    from service.db import write_session
+    from service.models import IdempotencyRecord, utcnow
+
+    assert env.post("/experiments", EXPERIMENT).status_code == 201
+    body = {"measurements": [{"t": 1.0, "output": "c_S", "value": 26.0}]}
+    first = env.post("/experiments/AV1/measurements", body, **{"Idempotency-Key": "old"})
+    second = env.post("/experiments/AV1/measurements", {"measurements": [{"t": 2.0, "output": "c_S", "value": 25.0}]},
+                      **{"Idempotency-Key": "fresh"})
+    assert first.status_code == second.status_code == 202
+    with write_session(env.app.state.write_sessions) as s:  # "old" was created 8 days ago
+        s.execute(update(IdempotencyRecord).where(IdempotencyRecord.key == "old")
+                  .values(created_at=utcnow() - timedelta(days=8)))
+    worker = Worker(env.settings, engine=env.app.state.engine, worker_id="w")
+    assert worker.maintain() == 1
+    with read_session(env.app.state.read_sessions) as s:
+        assert [k for (k,) in s.execute(select(IdempotencyRecord.key))] == ["fresh"]
+    again = env.post("/experiments/AV1/measurements", body, **{"Idempotency-Key": "old"})
+    assert again.status_code == 202 and again.headers.get("Idempotent-Replayed") is None
+    assert again.json()["accepted"] == 0 and again.json()["duplicates"] == 1
+    assert again.json()["revision"] == second.json()["revision"]  # nothing new: the revision stays
+    with read_session(env.app.state.read_sessions) as s:
+        assert s.scalar(select(func.count()).select_from(IdempotencyRecord)) == 2  # "old" recorded anew
+    assert worker.maintain() == 0
