@@ -189,9 +189,6 @@ def test_read_only_key_cannot_add_an_effect(browser: Any, stack: Stack) -> None:
 
 def test_add_effect_new_version_with_lower_error(writer_page: tuple[Any, PageLog], stack: Stack) -> None:
     page, log = writer_page
-    probe = httpx.post(f"{stack.url}/model/effects", json={}, headers={"Authorization": f"Bearer {stack.read_key}"})
-    if probe.status_code == 404:
-        pytest.skip("POST /model/effects is not implemented on this server yet (404): effect addition not checked")
     # wait for the ranking of GET /diagnostics (a worker's diagnose job) unless the route is missing
     page.wait_for_function("""() => { const s = document.getElementById('diag-summary').textContent;
                                       return !s.includes('Diagnostics:') && !s.includes('being computed'); }""",
@@ -218,6 +215,15 @@ def test_add_effect_new_version_with_lower_error(writer_page: tuple[Any, PageLog
     page.wait_for_function("() => document.getElementById('effect-status').textContent.includes('is fitted')")
     shot(page, "after-effect.png")
     element_shot(page, "#improve-section", "improve.png")
+    # and back: v1 made current again from the versions table
+    back = page.locator("#versions-table button[data-action='activate-version']")
+    assert back.count() == 1 and back.get_attribute("data-version") == "1"
+    back.click()
+    page.wait_for_function("() => document.getElementById('revision').dataset.modelVersion === '1'", timeout=30_000)
+    page.wait_for_function("() => document.getElementById('effect-status').textContent.includes('v1 is current')")
+    page.wait_for_function("""() => [...document.querySelectorAll('#versions-table tbody th')]
+                                     .some((th) => th.textContent === 'v1 (current)')""", timeout=30_000)
+    assert httpx.get(f"{stack.url}/model", headers={"Authorization": f"Bearer {stack.read_key}"}).json()["version"] == 1
     assert not log.unexpected_errors(), log.errors
 
 

@@ -562,7 +562,8 @@ function renderRole() {
     note.textContent = `This key has the ${S.study ? S.study.role : 'read'} role: it can look but not change the model. `
       + 'Adding an effect needs a key with the write role.';
   }
-  document.querySelectorAll('button[data-action="add-effect"]').forEach((b) => { b.disabled = !canWrite() || S.busyEffect; });
+  document.querySelectorAll('button[data-action="add-effect"], button[data-action="activate-version"]')
+    .forEach((b) => { b.disabled = !canWrite() || S.busyEffect; });
   $('effect-add').disabled = !canWrite() || S.busyEffect || !$('target-select').value;
   $('effect-add').title = canWrite() ? '' : 'needs a key with the write role';
 }
@@ -698,10 +699,18 @@ function latestOk(v) {
 function renderVersions() {
   draw($('errors-chart'), errorsFigure(S.versions));
   const head = el('thead', {}, el('tr', {}, ['version', 'note', 'created', 'latest estimate', 'objective Φ', 'AIC',
-                                             'BIC', 'NRMSE']
+                                             'BIC', 'NRMSE', '']
     .map((h, i) => el('th', { scope: 'col', class: i === 1 ? 'text' : null }, h))));
   const rows = S.versions.map((v) => {
     const e = latestOk(v);
+    let action = '';
+    if (!v.current) {
+      action = el('button', { type: 'button', 'data-action': 'activate-version', 'data-version': String(v.version),
+                              title: canWrite() ? `make v${v.version} the current model again (it is refitted)`
+                                : 'needs a key with the write role' }, 'make current');
+      action.disabled = !canWrite() || S.busyEffect;
+      action.addEventListener('click', () => activateVersion(v.version));
+    }
     return el('tr', { class: v.current ? 'current' : null },
       el('th', { scope: 'row' }, `v${v.version}${v.current ? ' (current)' : ''}`),
       el('td', { class: 'text' }, v.note || ''),
@@ -710,7 +719,8 @@ function renderVersions() {
       el('td', {}, fmt(e ? e.objective : null, 4)),
       el('td', {}, fmt(e ? e.aic : null, 4)),
       el('td', {}, fmt(e ? e.bic : null, 4)),
-      el('td', {}, fmt(e ? e.nrmse_total : null)));
+      el('td', {}, fmt(e ? e.nrmse_total : null)),
+      el('td', {}, action));
   });
   $('versions-table').replaceChildren(el('caption', {}, 'Model versions'), head, el('tbody', {}, rows));
   const f = S.followed;
@@ -724,6 +734,25 @@ function renderVersions() {
         + `${fmt(b.nrmse_total)}, Φ ${fmt(a ? a.objective : null, 4)} → ${fmt(b.objective, 4)}.`);
       S.followed = null;
     }
+  }
+}
+
+async function activateVersion(version) {
+  if (!canWrite() || S.busyEffect) return;
+  S.busyEffect = true;
+  renderRole();
+  effectStatus(`Making model v${version} current…`);
+  try {
+    const res = await api(`/model/versions/${version}/activate`, { method: 'POST' });
+    effectStatus(`Model v${version} is current again (data revision ${res ? res.data_revision : '?'}); `
+      + 'it is refitted on all data.');
+    schedule(['model', 'estimate']);
+  } catch (e) {
+    if (e instanceof ApiError && e.status === 401) { needKey(describe(e)); return; }
+    effectStatus(`Could not make v${version} current: ${describe(e)}`, true);
+  } finally {
+    S.busyEffect = false;
+    renderRole();
   }
 }
 
