@@ -80,8 +80,7 @@ def test_static_files_are_a_fixed_list(app: App) -> None:
 
 def test_plotly_comes_from_the_installed_package(app: App) -> None:
     path = plotly_js_path()
-    if path is None:
-        pytest.skip("plotly is not installed")
+    assert path is not None, "plotly (a declared dependency) is not installed"
     assert path.parts[-3:] == ("plotly", "package_data", "plotly.min.js")
     r = app.client.get("/dashboard/vendor/plotly.min.js", headers={"Accept-Encoding": "gzip"})
     assert r.status_code == 200 and r.headers["content-type"].startswith("text/javascript")

@@ -95,6 +95,8 @@ def database_url(request: pytest.FixtureRequest, tmp_path: Path) -> Iterator[str
         yield f"sqlite:///{tmp_path}/igbt.db"
         return
     if not _pg_reachable():
+        if os.environ.get("CI"):  # CI has the server: its absence is a failure, not a skip
+            pytest.fail("PostgreSQL at 127.0.0.1:5432 is unreachable under CI")
         pytest.skip("PostgreSQL at 127.0.0.1:5432 is unreachable")
     schema = "igbt_e2e_" + uuid.uuid4().hex[:10]
     engine = create_engine(PG_URL)

@@ -48,6 +48,8 @@ def _pg_schema_url(schema: str) -> str:
 def pg_schema() -> Iterator[str]:
     """A fresh PostgreSQL schema (dropped afterwards); the database URL to use it."""
     if not postgres_reachable():
+        if os.environ.get("CI"):  # CI has the server: its absence is a failure, not a skip
+            pytest.fail("PostgreSQL at 127.0.0.1:5432 is unreachable under CI")
         pytest.skip("PostgreSQL at 127.0.0.1:5432 is unreachable")
     schema = "igbt_t_" + uuid.uuid4().hex[:12]
     engine = create_engine(PG_URL)
