@@ -62,6 +62,9 @@ class StudyConfig:
     m_id: str | list[list[int]] = "computed"  # "computed" | "table3" | explicit (outputs × params)
     seed: int = 0
     max_nfev: int = 100
+    # warm updates: the exploration starts run on every ``explore_every``-th update, whenever the
+    # warm start's Φ rose more than the new data explain (χ² test), and for the first updates
+    explore_every: int = 4
 
     def __post_init__(self) -> None:
         if not 10 <= self.n_sim <= 20_000:
@@ -72,6 +75,8 @@ class StudyConfig:
             raise ValueError("n_ref: must be between 1 and 50")
         if not 5 <= self.max_nfev <= 2000:
             raise ValueError("max_nfev: must be between 5 and 2000")
+        if not 1 <= self.explore_every <= 1000:
+            raise ValueError("explore_every: must be between 1 and 1000")
         missing = [o for o in self.model.output_names if o not in self.noise.outputs]
         if missing:
             raise ValueError(f"noise: no noise model for output {missing[0]!r}")
@@ -98,6 +103,7 @@ class StudyConfig:
             "m_id": self.m_id,
             "seed": self.seed,
             "max_nfev": self.max_nfev,
+            "explore_every": self.explore_every,
         }
 
     @classmethod
@@ -105,7 +111,8 @@ class StudyConfig:
         """Build from JSON; ``model`` may be a built-in name or a spec object. Errors name the field."""
         if not isinstance(data, Mapping):
             raise ValueError("config: must be an object")
-        unknown = set(data) - {"model", "noise", "n_sim", "n_best", "n_ref", "m_id", "seed", "max_nfev", "bounds"}
+        unknown = set(data) - {"model", "noise", "n_sim", "n_best", "n_ref", "m_id", "seed", "max_nfev", "bounds",
+                               "explore_every"}
         if unknown:
             raise ValueError(f"{sorted(unknown)[0]}: unknown field")
         raw_model = data.get("model", "fedbatch")
@@ -116,8 +123,9 @@ class StudyConfig:
                 raise SpecError("must be an object {parameter: [lower, upper]}", field="bounds")
             model = model.with_bounds({k: (float(v[0]), float(v[1])) for k, v in bounds.items()}).validate()
         noise = NoiseModel.from_dict(data["noise"]) if "noise" in data else NoiseModel.case_study()
-        kwargs = {k: data[k] for k in ("n_sim", "n_best", "n_ref", "m_id", "seed", "max_nfev") if k in data}
-        for k in ("n_sim", "n_best", "n_ref", "seed", "max_nfev"):
+        ints = ("n_sim", "n_best", "n_ref", "seed", "max_nfev", "explore_every")
+        kwargs = {k: data[k] for k in (*ints, "m_id") if k in data}
+        for k in ints:
             if k in kwargs and (not isinstance(kwargs[k], int) or isinstance(kwargs[k], bool)):
                 raise ValueError(f"{k}: must be an integer")
         return cls(model=model, noise=noise, **kwargs)
@@ -172,6 +180,38 @@ class OnlineState:
             updates=payload["updates"],
             meta=payload["meta"],
         )
+
+
+WARMUP_UPDATES = 5  # the first updates always explore: few data, the basin may still change
+
+
+def _explore(
+    config: StudyConfig, state: OnlineState, warm_run: Any, n_measurements: int, new_sims: int
+) -> tuple[bool, str]:
+    """Should a warm update also run the exploration starts? Yes for the first updates, after new
+    simulations (inputs or model changed), when the warm start did not converge, every
+    ``explore_every``-th update, and when Φ rose more than the new residuals explain: under the
+    noise model each of the m new standardised residuals adds ≈ 1 to Φ (χ²_m: mean m, sd √(2m)),
+    so a rise above m + 3√(2m) says the new data disagree with the current basin."""
+    last = state.meta.get("last_fit")
+    if config.explore_every <= 1:
+        return True, "explore_every = 1: every update"
+    if state.updates < WARMUP_UPDATES:
+        return True, f"one of the first {WARMUP_UPDATES} updates"
+    if new_sims:
+        return True, "new simulations (an experiment's inputs or the model changed)"
+    if not isinstance(last, dict) or not math.isfinite(float(last.get("objective", math.inf))):
+        return True, "no previous fit to compare with"
+    if not math.isfinite(warm_run.phi) or "budget" in warm_run.status or "maximum" in warm_run.status:
+        return True, "the warm start did not converge"
+    m = max(n_measurements - int(last["n_measurements"]), 0)
+    rise = warm_run.phi - float(last["objective"])
+    limit = m + 3.0 * math.sqrt(2.0 * max(m, 1))
+    if rise > limit:
+        return True, f"Φ rose by {rise:.3g} for {m} new residuals (> {limit:.3g}): the new data disagree"
+    if state.updates % config.explore_every == 0:
+        return True, f"every {config.explore_every}th update"
+    return False, f"Φ rose by {rise:.3g} for {m} new residuals (≤ {limit:.3g}): consistent with the estimate"
 
 
 def dense_grid(experiment: Experiment, points: int = GRID_POINTS) -> np.ndarray:
@@ -364,14 +404,21 @@ def reidentify(
         starts.extend(lhs_starts(n_lhs, lo, hi, rng))
     tracker = Tracker()
     warm = state.previous_x is not None
-    # a warm start converges in a few iterations; the exploration starts (best cached sample, LHS in
-    # the new box) get a fifth of the budget each — one that finds a lower Φ becomes the next warm start
-    explore_nfev = max(10, config.max_nfev // 5) if warm else config.max_nfev
-    runs = [
-        local_refine(problem, s, lo, hi, tracker, max_nfev=config.max_nfev if k == 0 else explore_nfev)
-        for k, s in enumerate(starts[: max(config.n_ref, 1)])
-    ]
+    starts = starts[: max(config.n_ref, 1)]
+    if warm:
+        # the warm start converges in a few iterations; the exploration starts (best cached sample,
+        # LHS in the new box) get a fifth of the budget each — one that finds a lower Φ becomes the
+        # next warm start — and run only when they are likely to matter (see _explore)
+        runs = [local_refine(problem, starts[0], lo, hi, tracker, max_nfev=config.max_nfev)]
+        explored, reason = _explore(config, state, runs[0], problem.n_measurements, new_sims)
+        if explored:
+            explore_nfev = max(10, config.max_nfev // 5)
+            runs += [local_refine(problem, s, lo, hi, tracker, max_nfev=explore_nfev) for s in starts[1:]]
+    else:
+        runs = [local_refine(problem, s, lo, hi, tracker, max_nfev=config.max_nfev) for s in starts]
+        explored, reason = True, "cold start: the full multi-start"
     best = min(runs, key=lambda r: r.phi)
+    state.meta["last_fit"] = {"objective": float(best.phi), "n_measurements": int(problem.n_measurements)}
     x = best.x
     timings["refinement_s"] = time.perf_counter() - t0
 
@@ -432,6 +479,7 @@ def reidentify(
             "sensitivity_simulations": int(problem.counter.sensitivity_sims),
         },
         "starts": len(runs),
+        "exploration": {"ran": bool(explored), "reason": reason},
         "timings": timings,
         "seed": config.seed,
         "screening_interpolated": bool(ranking.interpolated),

@@ -56,3 +56,59 @@ def test_no_data_is_insufficient_not_an_error():
     body, state = reidentify(cfg, cs.experiments(), [], None)
     assert body["status"] == "insufficient_data"
     assert state.cache is None
+
+
+def _time_ordered_points():
+    data = cs.load_data("noisy")
+    pts = sorted((float(t), e, i) for e in ("AV1", "AV2") for i, t in enumerate(data[e]["t"]))
+    return [[Measurement(e, t, o, float(data[e][o][i])) for o in cs.OUTPUTS] for t, e, i in pts]
+
+
+def test_scheduled_exploration_gives_the_same_estimates_for_less_work():
+    """Streaming the case study point by point: exploring only when it may matter (first updates,
+    χ² rise, every 4th update) follows the same objective as exploring at every update."""
+    base = StudyConfig(model=StudyConfig.default().model, noise=StudyConfig.default().noise, n_sim=300, n_ref=3)
+    exps = cs.experiments()
+    out = {}
+    for every in (1, 4):
+        cfg = StudyConfig(**{**base.__dict__, "explore_every": every})
+        state, meas, phis, runs, reasons = None, [], [], 0, []
+        for group in _time_ordered_points()[:24]:
+            meas += group
+            body, state = reidentify(cfg, exps, meas, state)
+            phis.append(body["objective"])
+            runs += body["starts"]
+            reasons.append(body["exploration"]["reason"])
+        out[every] = (np.array(phis), runs, reasons)
+    (phi1, runs1, _), (phi4, runs4, reasons4) = out[1], out[4]
+    np.testing.assert_allclose(phi4, phi1, rtol=1e-5)
+    assert runs4 < 0.75 * runs1
+    assert any("consistent with the estimate" in r for r in reasons4)
+    assert all(r.startswith("one of the first") or r.startswith("cold") for r in reasons4[:5])
+
+
+class _Run:
+    def __init__(self, phi, status="`ftol` termination condition is satisfied."):
+        self.phi, self.status = phi, status
+
+
+def test_exploration_decision_rules():
+    from igbt_core.online import WARMUP_UPDATES, _explore
+
+    cfg = StudyConfig(model=StudyConfig.default().model, noise=StudyConfig.default().noise, explore_every=4)
+    st = OnlineState(model_key="k", updates=WARMUP_UPDATES + 1, meta={"last_fit": {"objective": 50.0,
+                                                                                 "n_measurements": 30}})
+    limit = 3 + 3 * np.sqrt(6)  # m = 3 new residuals
+    assert _explore(cfg, st, _Run(50.0 + limit - 0.01), 33, 0)[0] is False
+    ran, why = _explore(cfg, st, _Run(50.0 + limit + 0.01), 33, 0)
+    assert ran and "disagree" in why
+    ran, why = _explore(cfg, st, _Run(51.0), 33, 2)
+    assert ran and why.startswith("new simulations")
+    assert _explore(cfg, st, _Run(51.0, "The maximum number of function evaluations is exceeded."), 33, 0)[0]
+    assert _explore(cfg, st, _Run(float("inf")), 33, 0)[0]
+    periodic = OnlineState(model_key="k", updates=8, meta=st.meta)
+    assert _explore(cfg, periodic, _Run(51.0), 33, 0) == (True, "every 4th update")
+    early = OnlineState(model_key="k", updates=1, meta=st.meta)
+    assert _explore(cfg, early, _Run(51.0), 33, 0)[0]
+    assert _explore(StudyConfig(**{**cfg.__dict__, "explore_every": 1}), st, _Run(51.0), 33, 0)[0]
+    assert _explore(cfg, OnlineState(model_key="k", updates=9), _Run(51.0), 33, 0)[0]  # nothing to compare with
