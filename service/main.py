@@ -64,8 +64,14 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             # two lanes when diagnosis has its own: a long diagnosis never delays re-identification
             lanes: list[tuple[str, ...] | None] = (
                 [(jobs.REIDENTIFY,), (jobs.DIAGNOSE,)] if settings.inprocess_diagnosis_lane else [None])
-            app.state.workers = [Worker(settings, engine=engine, metrics=metrics, on_change=app.state.changes.notify,
-                                        kinds=kinds) for kinds in lanes]
+            def on_change(study_id: str) -> None:  # a job's state changed (claimed, stored, failed)
+                app.state.changes.notify(study_id)
+                for w in app.state.workers:  # a diagnosis may wait for that re-identification
+                    if w.kinds is not None and jobs.DIAGNOSE in w.kinds:
+                        w.wake()
+
+            app.state.workers = [Worker(settings, engine=engine, metrics=metrics, on_change=on_change, kinds=kinds)
+                                 for kinds in lanes]
             app.state.worker = app.state.workers[0]
             for w in app.state.workers:
                 w.start()

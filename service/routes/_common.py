@@ -45,11 +45,13 @@ def experiments_public(session: Session, exps: list[Experiment]) -> list[Experim
     return [_public(e, *stats[e.pk]) for e in exps]
 
 
-def wake_worker(request: Request, study_id: str) -> None:
-    """After a committed change of ``study_id``: wake the in-process worker (new work may be
-    queued) and the long-polls/event streams of that study (see :mod:`service.changes`)."""
+def wake_worker(request: Request, study_id: str, kind: str = "reidentify") -> None:
+    """After a committed change of ``study_id``: wake the in-process worker lanes that take jobs of
+    ``kind`` (one may be queued now) and the long-polls/event streams of that study (see
+    :mod:`service.changes`)."""
     for worker in getattr(request.app.state, "workers", ()):
-        worker.wake()
+        if worker.kinds is None or kind in worker.kinds:
+            worker.wake()
     changes = getattr(request.app.state, "changes", None)
     if changes is not None:
         changes.notify(study_id)

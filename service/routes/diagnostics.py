@@ -68,7 +68,7 @@ def _enqueue(request: Request, study_id: str, revision: int) -> None:
     with write_session(request.app.state.write_sessions) as session:
         study = store.lock_study(session, study_id)
         jobs.enqueue(session, study.id, revision, kind=jobs.DIAGNOSE)
-    wake_worker(request, study_id)
+    wake_worker(request, study_id, kind=jobs.DIAGNOSE)
 
 
 @router.get("/diagnostics", response_model=DiagnosticsPublic, responses=error_responses(401, 409, 422))
