@@ -48,11 +48,13 @@ def _percentiles(values: list[float]) -> dict[str, float]:
 
 
 async def _ingest(
-    url: str, key: str, clients: int, requests: int, interval: float | None, tag: str
+    url: str, key: str, clients: int, requests: int, interval: float | None, tag: str,
+    errors: list[str] | None = None,
 ) -> tuple[list[float], float]:
-    """Latencies of every post and the wall time. ``interval``: seconds between one client's posts
-    (open loop, a lab's instruments); ``None``: each client posts again as soon as it is answered
-    (closed loop, saturation)."""
+    """Latencies of every answered post and the wall time. ``interval``: seconds between one
+    client's posts (open loop, a lab's instruments); ``None``: each client posts again as soon as
+    it is answered (closed loop, saturation). A post that gets no answer (a transport error) is
+    appended to ``errors`` and not retried: it is reported, never hidden."""
     headers = {"Authorization": f"Bearer {key}"}
     limits = httpx.Limits(max_connections=clients, max_keepalive_connections=clients)
     async with httpx.AsyncClient(base_url=url, headers=headers, timeout=60.0, limits=limits) as http:
@@ -81,7 +83,13 @@ async def _ingest(
                     for j, o in enumerate(("c_S", "c_X", "c_P"))
                 ]
                 t0 = time.perf_counter()
-                r = await http.post(f"/experiments/{tag}{c}/measurements", json={"measurements": ms})
+                try:
+                    r = await http.post(f"/experiments/{tag}{c}/measurements", json={"measurements": ms})
+                except httpx.TransportError as exc:
+                    if errors is None:
+                        raise
+                    errors.append(f"{type(exc).__name__}: {exc!r}"[:200])
+                    continue
                 latencies.append(time.perf_counter() - t0)
                 if r.status_code != 202:
                     raise RuntimeError(f"ingest failed: {r.status_code} {r.text}")
@@ -134,15 +142,20 @@ def bench_service(
             time.sleep(0.3)
 
         # ---- ingest latency: open loop (each client posts every `interval` s), then saturation
-        latencies, wall = asyncio.run(_ingest(url, ingest_key, clients, requests, interval, "open"))
+        open_errors: list[str] = []
+        latencies, wall = asyncio.run(_ingest(url, ingest_key, clients, requests, interval, "open", open_errors))
         ingest = {
             **_percentiles(latencies),
             "interval_s": interval,
             "offered_per_s": clients / interval,
             "achieved_per_s": len(latencies) / wall,
+            "transport_errors": len(open_errors),
+            "error_examples": open_errors[:3],
         }
-        latencies, wall = asyncio.run(_ingest(url, ingest_key, clients, requests, None, "sat"))
-        saturation = {**_percentiles(latencies), "throughput_per_s": len(latencies) / wall}
+        sat_errors: list[str] = []
+        latencies, wall = asyncio.run(_ingest(url, ingest_key, clients, requests, None, "sat", sat_errors))
+        saturation = {**_percentiles(latencies), "throughput_per_s": len(latencies) / wall,
+                      "transport_errors": len(sat_errors), "error_examples": sat_errors[:3]}
 
         # ---- warm updates while streaming the case study
         data = cs.load_data("noisy")

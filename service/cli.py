@@ -168,9 +168,9 @@ def _cmd_bench(args: argparse.Namespace) -> int:
                     f"ingest, {i['clients']} concurrent clients × {i['requests_per_client']} posts over loopback,"
                     f" each every {i['interval_s']:g} s ({i['offered_per_s']:.0f}/s offered):",
                     f"  p50 {i['p50_ms']:.1f} ms   p90 {i['p90_ms']:.1f} ms   p99 {i['p99_ms']:.1f} ms"
-                    f"   max {i['max_ms']:.1f} ms",
+                    f"   max {i['max_ms']:.1f} ms   unanswered {i['transport_errors']}",
                     f"saturation (each client re-posts at once): {sat['throughput_per_s']:.0f} posts/s,"
-                    f" p50 {sat['p50_ms']:.0f} ms, p99 {sat['p99_ms']:.0f} ms",
+                    f" p50 {sat['p50_ms']:.0f} ms, p99 {sat['p99_ms']:.0f} ms, unanswered {sat['transport_errors']}",
                     f"POST → updated estimate while streaming the case study ({w['points']} points):",
                     f"  warm median {w['median_s']:.3f} s (compute {w['compute_median_s']:.3f} s),"
                     f" p90 {w['p90_s']:.3f} s",
