@@ -207,15 +207,16 @@ def release(session: Session, job: ClaimedJob) -> str:
 
 
 def work_available(session: Session, *, stale_seconds: float, kinds: Sequence[str] | None = None,
-                   now: datetime | None = None) -> bool:
-    """A read-only look (no write lock): is a job of ``kinds`` queued and due, or is any claim
-    stale? Workers check this before opening a write transaction to claim or recover."""
+                   now: datetime | None = None) -> tuple[bool, bool]:
+    """A read-only look (no write lock): (is a job of ``kinds`` queued and due, is any claim
+    stale?). Workers check this before opening a write transaction to claim or recover."""
     now = now or utcnow()
     queued = select(Job.pk).where(Job.status == "queued", Job.available_at <= now)
     if kinds:
         queued = queued.where(Job.kind.in_(tuple(kinds)))
     stale = select(Job.pk).where(Job.status == "running", Job.heartbeat_at < now - timedelta(seconds=stale_seconds))
-    return session.execute(queued.limit(1)).first() is not None or session.execute(stale.limit(1)).first() is not None
+    return (session.execute(queued.limit(1)).first() is not None,
+            session.execute(stale.limit(1)).first() is not None)
 
 
 def requeue_stale(session: Session, *, stale_seconds: float, max_attempts: int,

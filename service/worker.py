@@ -235,9 +235,12 @@ class Worker:
     def run_once(self) -> bool:
         """Recover stale claims, then claim and run one job. ``True`` if a job was run."""
         with read_session(self._read) as session:  # no write transaction (and lock) when idle
-            if not jobs.work_available(session, stale_seconds=self.settings.job_stale_seconds, kinds=self.kinds):
-                return False
-        self.recover_stale()
+            queued, stale = jobs.work_available(session, stale_seconds=self.settings.job_stale_seconds,
+                                                kinds=self.kinds)
+        if stale:
+            self.recover_stale()
+        elif not queued:
+            return False
         if not self.compute_available:
             if not self._warned:
                 log.error("igbt_core.online is not available; jobs stay queued until a worker with it runs")

@@ -188,3 +188,22 @@ def test_claim_by_kind(env: Env) -> None:
         assert r is not None and (r.kind, r.study_id) == ("reidentify", env.study)
     with write_session(env.app.state.write_sessions) as s:
         assert jobs.claim(s, "r", kinds=(jobs.REIDENTIFY,)) is None
+
+
+def test_work_available_is_a_read_only_look(env: Env) -> None:
+    """Workers look (a read session, no write lock) before they claim or recover."""
+    from service.db import read_session
+
+    def look(kinds: tuple[str, ...] | None = None) -> tuple[bool, bool]:
+        with read_session(env.app.state.read_sessions) as s:
+            return jobs.work_available(s, stale_seconds=60.0, kinds=kinds)
+
+    assert look() == (False, False)
+    with write_session(env.app.state.write_sessions) as s:
+        jobs.enqueue(s, env.study, 1, kind=jobs.DIAGNOSE)
+    assert look() == (True, False) and look((jobs.REIDENTIFY,)) == (False, False)
+    with write_session(env.app.state.write_sessions) as s:
+        job = jobs.claim(s, "w")
+        assert job is not None
+        s.execute(update(Job).where(Job.pk == job.pk).values(heartbeat_at=utcnow() - timedelta(seconds=120)))
+    assert look() == (False, True)
