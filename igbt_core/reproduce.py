@@ -222,20 +222,27 @@ def _run_in_worker(task: Task) -> dict[str, Any]:
     return run_task(_CTX, task)
 
 
-def warm_workers(client: Any, m_id: str = "table3") -> None:
-    """Build the per-process context on every worker of a Dask ``client`` now (benchmarks: so the
-    first task of each worker does not carry the set-up; the thread count is set per task)."""
-    pt = load_or_compute(PSEUDO_TRUE_PATH, kind="clean", progress=False)
-    opt = load_or_compute(NOISY_OPTIMUM_PATH, kind="noisy", progress=False)
-    names = tuple(pt["parameters"])
-    spec = _ContextSpec(
+def _context_spec(pt: Mapping[str, Any], opt: Mapping[str, Any], m_id: str) -> _ContextSpec:
+    """The workers' context from θ^pseudo (``pt``) and the noisy optimum (``opt``)."""
+    return _ContextSpec(
         m_id,
-        tuple(float(pt["parameters"][n]) for n in names),
+        tuple(float(v) for v in pt["parameters"].values()),
         tuple(int(i) for i in pt["practically_identifiable_indices"]),
         float(opt["objective"]),
-        threads=1,
     )
-    client.run(_init_worker, spec)
+
+
+def warm_workers(
+    client: Any,
+    m_id: str = "table3",
+    pseudo_true_path: str | Path | None = None,
+    optimum_path: str | Path | None = None,
+) -> None:
+    """Build the per-process context on every worker of a Dask ``client`` now (benchmarks: so the
+    first task of each worker does not carry the set-up; the thread count is set per task)."""
+    pt = load_or_compute(pseudo_true_path or PSEUDO_TRUE_PATH, kind="clean", progress=False)
+    opt = load_or_compute(optimum_path or NOISY_OPTIMUM_PATH, kind="noisy", progress=False)
+    client.run(_init_worker, replace(_context_spec(pt, opt, m_id), threads=1))
 
 
 def _run_on_cluster(item: tuple[_ContextSpec, Task]) -> dict[str, Any]:
@@ -957,7 +964,7 @@ def reproduce(
     )
     done = _read_records(runs_path)
     todo = [t for t in tasks if t.key not in done]
-    spec = _ContextSpec(m_id, tuple(float(v) for v in theta_ref), subset, phi_ref)
+    spec = _context_spec(pt, opt, m_id)
     t_tasks = time.perf_counter()
     execution = _run_tasks(
         todo, spec, runs_path, workers=workers, progress=progress, scheduler=scheduler, client=client, retries=retries

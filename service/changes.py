@@ -38,6 +38,13 @@ class ChangeFeed:
         self._versions: dict[str, int] = {}
         self._waiters: dict[str, set[tuple[asyncio.AbstractEventLoop, asyncio.Event]]] = {}
 
+    def notify_waiting(self) -> None:
+        """Notify every study that has a waiter now (after a gap in which changes may have been missed)."""
+        with self._lock:
+            studies = list(self._waiters)
+        for study in studies:
+            self.notify(study)
+
     def version(self, study_id: str) -> int:
         with self._lock:
             return self._versions.get(study_id, 0)
@@ -122,7 +129,4 @@ class PgListener:
                 self.ready.clear()
                 log.warning("postgres LISTEN connection lost; reconnecting", extra={"error": str(exc)})
                 self._stop.wait(1.0)
-                with self._feed._lock:
-                    studies = list(self._feed._waiters)
-                for study in studies:
-                    self._feed.notify(study)
+                self._feed.notify_waiting()

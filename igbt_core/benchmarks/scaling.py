@@ -33,12 +33,11 @@ def _noop(x: int) -> int:
 
 
 def _records(out: Path) -> dict[tuple[str, str, int], Any]:
-    recs = {}
-    for line in (out / "runs.jsonl").read_text().splitlines():
-        r = json.loads(line)
-        r.pop("seconds", None)
-        recs[(r["method"], r["setting"], r["seed"])] = r
-    return recs
+    """The run records without their timing fields (what must not depend on the backend)."""
+    from ..reproduce import TIMING_FIELDS, _read_records
+
+    recs = _read_records(out / "runs.jsonl")
+    return {k: {f: v for f, v in r.items() if f not in TIMING_FIELDS} for k, r in recs.items()}
 
 
 def bench_scaling(
