@@ -147,9 +147,9 @@ def _retried(client: Any, futures: Sequence[Any]) -> int:
 # ----------------------------------------------------------------------------- chunked screening
 def _simulate_chunk(args: tuple[dict[str, Any], list[dict[str, Any]], np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
     """Worker side: simulate one chunk of samples on the experiments (outputs, statuses)."""
-    from .dataset import experiment_from_body
-    from .models.spec import ModelSpec
-    from .simulate.batch import simulate
+    from igbt_core.models.spec import ModelSpec
+    from igbt_core.simulate.batch import simulate
+    from igbt_core.study.dataset import experiment_from_body
 
     spec_json, bodies, samples = args
     spec = ModelSpec.from_json(spec_json)

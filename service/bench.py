@@ -102,9 +102,9 @@ async def _ingest(
 def bench_service(
     clients: int = 50, requests: int = 20, cold_points: int = 8, n_sim: int = 500, interval: float = 1.0
 ) -> dict[str, Any]:
-    from igbt_core import casestudy as cs
-    from igbt_core.online import StudyConfig, reidentify
-    from igbt_core.problem import Measurement
+    from igbt_core.estimation.online import StudyConfig, reidentify
+    from igbt_core.estimation.problem import Measurement
+    from igbt_core.study import casestudy as cs
 
     from .admin import create_key, create_study
     from .settings import Settings

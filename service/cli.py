@@ -188,10 +188,10 @@ def _cmd_bench(args: argparse.Namespace) -> int:
 
 # ----------------------------------------------------------------------------- case study
 def _case_problem(kind: str = "noisy") -> Any:
-    from igbt_core import casestudy as cs
+    from igbt_core.estimation.noise import NoiseModel
+    from igbt_core.estimation.problem import Problem, measurements_from_tables
     from igbt_core.models import fedbatch
-    from igbt_core.noise import NoiseModel
-    from igbt_core.problem import Problem, measurements_from_tables
+    from igbt_core.study import casestudy as cs
 
     data = cs.load_data(kind)
     fit = {e.id for e in cs.experiments() if e.role == "fit"}
@@ -201,10 +201,10 @@ def _case_problem(kind: str = "noisy") -> Any:
 
 def nrmse_case_study(theta: Any, data: dict[str, Any] | None = None) -> tuple[float, dict[str, dict[str, float]]]:
     """NRMSE (eqs 23–24) of the candidate at θ over AV1, AV2 and CV against the noisy data."""
-    from igbt_core import casestudy as cs
-    from igbt_core.metrics import nrmse_table, nrmse_total
+    from igbt_core.estimation.metrics import nrmse_table, nrmse_total
     from igbt_core.models import fedbatch
     from igbt_core.simulate import simulate
+    from igbt_core.study import casestudy as cs
 
     data = data or cs.load_data("noisy")
     exps = cs.experiments()
@@ -220,9 +220,9 @@ def nrmse_case_study(theta: Any, data: dict[str, Any] | None = None) -> tuple[fl
 def _cmd_casestudy(args: argparse.Namespace) -> int:
     import numpy as np
 
-    from igbt_core import casestudy as cs
     from igbt_core.models import fedbatch_haldane
     from igbt_core.simulate import SimOptions, simulate
+    from igbt_core.study import casestudy as cs
 
     if args.what == "data":
         study = cs.case_study()
@@ -260,7 +260,7 @@ def _cmd_casestudy(args: argparse.Namespace) -> int:
         _print(report, args.json, lambda d: json.dumps(d, indent=1))
         return 0 if ok else 1
     if args.what == "pseudo-true":
-        from igbt_core.pseudo_true import pseudo_true
+        from igbt_core.study.pseudo_true import pseudo_true
 
         data = pseudo_true(np.random.default_rng(args.seed))
         _print(data, args.json, lambda d: json.dumps(d, indent=1))
@@ -271,8 +271,8 @@ def _cmd_casestudy(args: argparse.Namespace) -> int:
 def _cmd_fit(args: argparse.Namespace) -> int:
     import numpy as np
 
-    from igbt_core import casestudy as cs
-    from igbt_core.methods import identify, preset
+    from igbt_core.estimation.methods import identify, preset
+    from igbt_core.study import casestudy as cs
 
     problem, data = _case_problem()
     overrides: dict[str, Any] = {}
@@ -319,7 +319,7 @@ def _scheduler_arg(value: str) -> str:
 
 
 def _cmd_reproduce(args: argparse.Namespace) -> int:
-    from igbt_core.reproduce import reproduce
+    from igbt_core.study.reproduce import reproduce
 
     summary = reproduce(
         args.out,
@@ -339,9 +339,9 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
 def _cmd_diagnose(args: argparse.Namespace) -> int:
     import numpy as np
 
-    from igbt_core.dataset import load_dataset
-    from igbt_core.improve import fit_and_report
-    from igbt_core.noise import NoiseModel
+    from igbt_core.discovery.improve import fit_and_report
+    from igbt_core.estimation.noise import NoiseModel
+    from igbt_core.study.dataset import load_dataset
 
     spec = _load_model(args.model)
     ds = load_dataset(args.dataset)

@@ -1,4 +1,4 @@
-"""The boundary to the numerics: ``igbt_core.online`` (guarded import), study configs, and the
+"""The boundary to the numerics: ``igbt_core.estimation.online`` (guarded import), study configs, and the
 functions workers run in an isolated executor.
 
 Everything passed to :func:`run_reidentify`, :func:`run_diagnose` and :func:`run_predict` is plain
@@ -23,8 +23,8 @@ from typing import Any
 
 import numpy as np
 
+from igbt_core.estimation.noise import NoiseModel
 from igbt_core.models import ModelSpec, SpecError, get_builtin
-from igbt_core.noise import NoiseModel
 from igbt_core.simulate import Experiment
 
 __all__ = [
@@ -33,15 +33,15 @@ __all__ = [
     "run_predict", "run_reidentify",
 ]
 
-ONLINE_MODULE = "igbt_core.online"
+ONLINE_MODULE = "igbt_core.estimation.online"
 
 
 class ComputeUnavailableError(RuntimeError):
-    """``igbt_core.online`` is not installed (or failed to import)."""
+    """``igbt_core.estimation.online`` is not installed (or failed to import)."""
 
 
 def online_available() -> bool:
-    """True when ``igbt_core.online`` exists and imports."""
+    """True when ``igbt_core.estimation.online`` exists and imports."""
     try:
         online_module()
     except ComputeUnavailableError:
@@ -61,7 +61,7 @@ def online_module() -> ModuleType:
 # ------------------------------------------------------------------------------- study configs
 @dataclass(frozen=True)
 class FallbackConfig:
-    """Stands in for ``igbt_core.online.StudyConfig`` (same fields) while that module is missing."""
+    """Stands in for ``igbt_core.estimation.online.StudyConfig`` (same fields) while that module is missing."""
 
     model: ModelSpec
     noise: NoiseModel
@@ -235,13 +235,13 @@ def run_reidentify(config_json: Mapping[str, Any], spec_json: Mapping[str, Any],
 def run_diagnose(config_json: Mapping[str, Any], spec_json: Mapping[str, Any],
                  experiments: Sequence[Mapping[str, Any]], measurements: Sequence[Sequence[Any]],
                  parameters: Mapping[str, float | None], seed: Sequence[int]) -> dict[str, Any]:
-    """Diagnose an estimate and rank candidate effects: ``igbt_core.improve.improvement_report``
+    """Diagnose an estimate and rank candidate effects: ``igbt_core.discovery.improve.improvement_report``
     over the study's experiments (fit and validation; states added by effects filled in) at the
     estimate's parameter values ``{name: value}``, seeded with ``seed``. Returns the JSON-safe report."""
-    from igbt_core.diagnostics import validation_problem
-    from igbt_core.effects import extend_experiments
-    from igbt_core.improve import improvement_report
-    from igbt_core.problem import Measurement, Problem
+    from igbt_core.discovery.diagnostics import validation_problem
+    from igbt_core.discovery.improve import improvement_report
+    from igbt_core.estimation.problem import Measurement, Problem
+    from igbt_core.simulate.initial_states import extend_experiments
 
     _, config = _config(config_json, spec_json)
     spec = config.model

@@ -23,7 +23,7 @@ __all__ = ["run_demo", "measurement_groups"]
 
 def measurement_groups(dataset_dir: Path | None = None) -> tuple[list[dict[str, Any]], list[tuple[float, str, list]]]:
     """Experiment bodies and ``(t, experiment_id, measurements)`` groups in time order."""
-    from igbt_core.dataset import case_study_dataset, load_dataset
+    from igbt_core.study.dataset import case_study_dataset, load_dataset
 
     ds = load_dataset(dataset_dir) if dataset_dir else case_study_dataset()
     groups: dict[tuple[float, str], list[dict[str, Any]]] = {}

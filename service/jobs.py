@@ -1,7 +1,7 @@
 """The job queue, stored in the database.
 
 A job asks "re-identify study S" (kind ``reidentify``) or "diagnose the latest estimate of study S"
-(kind ``diagnose``, :mod:`igbt_core.improve`). At most one job per study and kind is *queued* (a
+(kind ``diagnose``, :mod:`igbt_core.discovery.improve`). At most one job per study and kind is *queued* (a
 partial unique index); new data update the queued job's ``requested_revision`` instead of adding
 another (coalescing), and a job reads the newest revision (estimate) when it starts. A study never
 runs two jobs of the same kind at once, and a diagnose job is claimable only while no

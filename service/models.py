@@ -204,7 +204,7 @@ class OnlineStateRow(Base):
 
 
 class DiagnosticsRow(Base):
-    """A finished diagnosis (``igbt_core.improve.improvement_report``) of one estimate: the study's
+    """A finished diagnosis (``igbt_core.discovery.improve.improvement_report``) of one estimate: the study's
     model version and the data revision of its ``ok`` estimate. ``status``: ok | failed."""
 
     __tablename__ = "diagnostics"

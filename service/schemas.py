@@ -228,7 +228,7 @@ class JobPublic(_Out):
 
 
 class EstimatePublic(BaseModel):
-    """The compute body (``igbt_core.online.reidentify``) plus bookkeeping; non-finite numbers are null."""
+    """The compute body (``igbt_core.estimation.online.reidentify``) plus bookkeeping; non-finite numbers are null."""
 
     model_config = ConfigDict(extra="allow", json_schema_extra={"examples": [{
         "revision": 7, "data_revision": 7, "status": "ok", "model_version": 1, "stale": False,
@@ -404,7 +404,7 @@ class ModelVersionsPublic(BaseModel):
 
 # ----------------------------------------------------------------------------------- diagnostics
 class DiagnosticsPublic(BaseModel):
-    """``igbt_core.improve.improvement_report`` of the latest ok estimate of the current model
+    """``igbt_core.discovery.improve.improvement_report`` of the latest ok estimate of the current model
     version (all its fields: ``verdict``, ``recommendation``, ``tests``, ``residuals``, ``validation``,
     ``baseline``, ``runner_up``, …) plus bookkeeping. ``status`` ``pending``: being computed (poll,
     or long-poll with ``wait``); ``failed``: ``error`` says why."""

@@ -7,10 +7,10 @@ import threading
 from collections.abc import Mapping, Sequence
 from typing import Any
 
-from igbt_core.effects import extend_experiments
 from igbt_core.models import ModelSpec, SpecError, SymbolicSystem
 from igbt_core.simulate import Experiment, ExperimentError
 from igbt_core.simulate.experiment import initial_state_vector, segments
+from igbt_core.simulate.initial_states import extend_experiments
 
 from .errors import ImmutablePastError, from_core_error
 

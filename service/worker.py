@@ -243,7 +243,7 @@ class Worker:
             return False
         if not self.compute_available:
             if not self._warned:
-                log.error("igbt_core.online is not available; jobs stay queued until a worker with it runs")
+                log.error("igbt_core.estimation.online is not available; jobs stay queued until a worker with it runs")
                 self._warned = True
             return False
         with write_session(self._write) as session:

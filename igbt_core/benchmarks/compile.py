@@ -19,9 +19,9 @@ from typing import Any
 
 import numpy as np
 
-from ..models.builtin import fedbatch
-from ..models.codegen import compile_system
-from ..models.spec import ModelSpec
+from igbt_core.models.builtin import fedbatch
+from igbt_core.models.spec import ModelSpec
+from igbt_core.simulate.codegen import compile_system
 
 __all__ = ["bench_compile", "variant"]
 
@@ -35,9 +35,9 @@ def variant(nonce: int) -> ModelSpec:
 
 
 def _time_ready(spec: ModelSpec, screening: int = 1000) -> dict[str, float]:
-    from ..casestudy import case_study, experiments
-    from ..sampling import latin_hypercube_log10
-    from ..simulate.batch import simulate
+    from igbt_core.estimation.sampling import latin_hypercube_log10
+    from igbt_core.simulate.batch import simulate
+    from igbt_core.study.casestudy import case_study, experiments
 
     exps = experiments()
     t0 = time.perf_counter()

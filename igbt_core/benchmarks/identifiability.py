@@ -7,8 +7,8 @@ from typing import Any
 
 import numpy as np
 
-from ..identifiability import structural_identifiability
-from ..models.builtin import fedbatch
+from igbt_core.identifiability import structural_identifiability
+from igbt_core.models.builtin import fedbatch
 
 __all__ = ["bench_identifiability"]
 

@@ -3,7 +3,7 @@
 Problem: the candidate model on AV1 + AV2 (noisy), CV as validation. The estimate handed to the
 ranking is the best of a seeded 10-start LHS multi-start over the prior box (not timed).
 
-* ``warm``: :func:`~igbt_core.improve.analyse_improvements` with its default budget, kernels
+* ``warm``: :func:`~igbt_core.discovery.improve.analyse_improvements` with its default budget, kernels
   already compiled (median of ``repeats``).
 * ``cold``: the same in a fresh process with an empty kernel cache (``IGBT_CACHE_DIR``), so every
   model variant's kernels are generated and compiled (the generic integrator stays cached).
@@ -33,17 +33,17 @@ TARGET_SECONDS = 60.0
 
 def case_study_problem_with_validation() -> Any:
     """AV1 + AV2 fit data and the CV validation data of the pinned case study (noisy)."""
-    from ..casestudy import experiments, load_data
-    from ..models.builtin import fedbatch
-    from ..noise import NoiseModel
-    from ..problem import Problem, measurements_from_tables
+    from igbt_core.estimation.noise import NoiseModel
+    from igbt_core.estimation.problem import Problem, measurements_from_tables
+    from igbt_core.models.builtin import fedbatch
+    from igbt_core.study.casestudy import experiments, load_data
 
     return Problem(fedbatch(), experiments(), measurements_from_tables(load_data("noisy")), NoiseModel.case_study())
 
 
 def reference_estimate(problem: Any, seed: int = 0, n_starts: int = 10) -> np.ndarray:
     """Best of ``n_starts`` seeded LHS local runs over the prior box (log10)."""
-    from ..refinement import Tracker, lhs_starts, local_refine
+    from igbt_core.estimation.refinement import Tracker, lhs_starts, local_refine
 
     lo, hi = problem.log10_bounds()
     runs = [
@@ -54,7 +54,7 @@ def reference_estimate(problem: Any, seed: int = 0, n_starts: int = 10) -> np.nd
 
 
 def _rank_once(seed: int) -> dict[str, Any]:
-    from ..improve import analyse_improvements
+    from igbt_core.discovery.improve import analyse_improvements
 
     problem = case_study_problem_with_validation()
     x = reference_estimate(problem, seed)
@@ -87,9 +87,9 @@ def _cold_in_subprocess(seed: int) -> dict[str, Any]:
 
 def bench_improve(seed: int = 0, repeats: int = 3, n_baseline: int = 3, cold: bool = True) -> dict[str, Any]:
     """Ranking time for the case study (warm median, cold kernels) against candidates × cold refits."""
-    from ..effects import EFFECTS
-    from ..improve import RefitBudget, _serial_numba, problem_for
-    from ..methods import identify, preset
+    from igbt_core.discovery.effects import EFFECTS
+    from igbt_core.discovery.improve import RefitBudget, _serial_numba, problem_for
+    from igbt_core.estimation.methods import identify, preset
 
     warm_runs = [_rank_once(seed) for _ in range(repeats + 1)][1:]  # the first run only warms the caches
     warm = float(np.median([r["seconds"] for r in warm_runs]))

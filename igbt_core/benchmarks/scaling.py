@@ -1,7 +1,7 @@
 """Scaling of the Monte-Carlo study: ``reproduce`` in process, on a local process pool, and on Dask.
 
 The study is a slice of ``igbt reproduce``: ``runs`` M5 identifications (N_sim = ``n_sim``,
-N_ref = 10, seeds ``0 … runs−1``) of the case study, run through :func:`igbt_core.reproduce.reproduce`
+N_ref = 10, seeds ``0 … runs−1``) of the case study, run through :func:`igbt_core.study.reproduce.reproduce`
 itself on each backend, ``repeats`` times, in one process so every figure has its baseline from
 the same run:
 
@@ -34,7 +34,7 @@ def _noop(x: int) -> int:
 
 def _records(out: Path) -> dict[tuple[str, str, int], Any]:
     """The run records without their timing fields (what must not depend on the backend)."""
-    from ..reproduce import TIMING_FIELDS, _read_records
+    from igbt_core.study.reproduce import TIMING_FIELDS, _read_records
 
     recs = _read_records(out / "runs.jsonl")
     return {k: {f: v for f, v in r.items() if f not in TIMING_FIELDS} for k, r in recs.items()}
@@ -43,8 +43,8 @@ def _records(out: Path) -> dict[tuple[str, str, int], Any]:
 def bench_scaling(
     runs: int = 10, method: str = "M5", n_sim: int = 300, repeats: int = 3, overhead_tasks: int = 200
 ) -> dict[str, Any]:
-    from ..engine import dask_client, execute
-    from ..reproduce import reproduce, warm_workers
+    from igbt_core.engine import dask_client, execute
+    from igbt_core.study.reproduce import reproduce, warm_workers
 
     setting = {method: {"n_sim": n_sim}}
     common: dict[str, Any] = {

@@ -17,11 +17,11 @@ from typing import Any
 import numpy as np
 from scipy.stats import qmc
 
-from .. import casestudy as cs
-from ..models.builtin import fedbatch
-from ..simulate.batch import SimOptions, prepare, simulate
-from ..simulate.experiment import segments
-from ..simulate.reference import augmented_rhs, integrate_segments, numpy_functions
+from igbt_core.models.builtin import fedbatch
+from igbt_core.simulate.batch import SimOptions, prepare, simulate
+from igbt_core.simulate.experiment import segments
+from igbt_core.simulate.reference import augmented_rhs, integrate_segments, numpy_functions
+from igbt_core.study import casestudy as cs
 
 __all__ = ["bench_simulate"]
 

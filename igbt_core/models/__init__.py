@@ -1,18 +1,18 @@
 """Models as data: specs, safe expression parsing, built-in models and kernel code generation."""
 
-from .builtin import BUILTIN_MODELS as BUILTIN_MODELS
-from .builtin import fedbatch as fedbatch
-from .builtin import fedbatch_haldane as fedbatch_haldane
-from .builtin import get_builtin as get_builtin
-from .codegen import CompiledModel as CompiledModel
-from .codegen import compile_system as compile_system
-from .expr import ExpressionError as ExpressionError
-from .expr import parse_expression as parse_expression
-from .spec import ModelSpec as ModelSpec
-from .spec import Parameter as Parameter
-from .spec import SpecError as SpecError
-from .spec import State as State
-from .symbolic import SymbolicSystem as SymbolicSystem
+from igbt_core.models.builtin import BUILTIN_MODELS as BUILTIN_MODELS
+from igbt_core.models.builtin import fedbatch as fedbatch
+from igbt_core.models.builtin import fedbatch_haldane as fedbatch_haldane
+from igbt_core.models.builtin import get_builtin as get_builtin
+from igbt_core.models.expr import ExpressionError as ExpressionError
+from igbt_core.models.expr import parse_expression as parse_expression
+from igbt_core.models.spec import ModelSpec as ModelSpec
+from igbt_core.models.spec import Parameter as Parameter
+from igbt_core.models.spec import SpecError as SpecError
+from igbt_core.models.spec import State as State
+from igbt_core.models.symbolic import SymbolicSystem as SymbolicSystem
+from igbt_core.simulate.codegen import CompiledModel as CompiledModel
+from igbt_core.simulate.codegen import compile_system as compile_system
 
 __all__ = [
     "BUILTIN_MODELS",

@@ -4,9 +4,17 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
-from .spec import ModelSpec, Parameter, SpecError, State
+from igbt_core.models.spec import ModelSpec, Parameter, SpecError, State
 
-__all__ = ["fedbatch", "fedbatch_haldane", "get_builtin", "BUILTIN_MODELS"]
+__all__ = ["fedbatch", "fedbatch_haldane", "get_builtin", "BUILTIN_MODELS", "TABLE3_M_ID"]
+
+# The paper's Table III for ``fedbatch``: rows c_S, c_X, c_P; columns the parameters in the
+# order of ``fedbatch().parameter_names`` (the pinned case study's protocol.json holds the same).
+TABLE3_M_ID: tuple[tuple[int, ...], ...] = (
+    (0, 1, 1, 0, 0, 0, 1, 1),
+    (1, 1, 1, 0, 0, 0, 1, 1),
+    (0, 0, 0, 1, 1, 1, 1, 1),
+)
 
 # Table I prior bounds (linear units)
 _PARAMS = (

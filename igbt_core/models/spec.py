@@ -18,8 +18,8 @@ from typing import Any
 
 import sympy as sp
 
-from .expr import ExpressionError, parse_expression
-from .symbolic import SymbolicSystem
+from igbt_core.models.expr import ExpressionError, parse_expression
+from igbt_core.models.symbolic import SymbolicSystem
 
 __all__ = ["ModelSpec", "Parameter", "State", "SpecError", "SPEC_LIMITS"]
 

@@ -1,14 +1,14 @@
 """Batched stiff simulation (Rodas4 in numba) with forward sensitivities and per-sample status."""
 
-from .batch import STATUS as STATUS
-from .batch import PreparedExperiments as PreparedExperiments
-from .batch import SimOptions as SimOptions
-from .batch import SimulationResult as SimulationResult
-from .batch import compile_model as compile_model
-from .batch import prepare as prepare
-from .batch import simulate as simulate
-from .experiment import Experiment as Experiment
-from .experiment import ExperimentError as ExperimentError
+from igbt_core.simulate.batch import STATUS as STATUS
+from igbt_core.simulate.batch import PreparedExperiments as PreparedExperiments
+from igbt_core.simulate.batch import SimOptions as SimOptions
+from igbt_core.simulate.batch import SimulationResult as SimulationResult
+from igbt_core.simulate.batch import compile_model as compile_model
+from igbt_core.simulate.batch import prepare as prepare
+from igbt_core.simulate.batch import simulate as simulate
+from igbt_core.simulate.experiment import Experiment as Experiment
+from igbt_core.simulate.experiment import ExperimentError as ExperimentError
 
 __all__ = [
     "STATUS",

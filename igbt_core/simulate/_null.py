@@ -2,7 +2,7 @@
 
 from numba import njit
 
-from ._signatures import SIG_DJAC, SIG_DOUT, SIG_JACP
+from igbt_core.simulate._signatures import SIG_DJAC, SIG_DOUT, SIG_JACP
 
 
 @njit(SIG_JACP, cache=True, nogil=True)

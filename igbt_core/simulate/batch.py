@@ -14,10 +14,10 @@ from typing import Any
 
 import numpy as np
 
-from ..models.codegen import CompiledModel, compile_system
-from ..models.spec import ModelSpec
-from .experiment import Experiment, initial_state_vector, segments
-from .rodas import STATUS, integrate_batch, integrate_batch_serial
+from igbt_core.models.spec import ModelSpec
+from igbt_core.simulate.codegen import CompiledModel, compile_system
+from igbt_core.simulate.experiment import Experiment, initial_state_vector, segments
+from igbt_core.simulate.rodas import STATUS, integrate_batch, integrate_batch_serial
 
 __all__ = ["SimOptions", "SimulationResult", "PreparedExperiments", "prepare", "simulate", "compile_model", "STATUS"]
 
@@ -109,9 +109,9 @@ def _null_kernels() -> tuple[Any, Any, Any]:
     """Placeholders for the sensitivity kernels in state-only runs (never called there)."""
     global _NULL
     if _NULL is None:
-        from . import _null
-        from ._kernel import Kernel
-        from ._signatures import SIG_DJAC, SIG_DOUT, SIG_JACP
+        from igbt_core.simulate import _null
+        from igbt_core.simulate._kernel import Kernel
+        from igbt_core.simulate._signatures import SIG_DJAC, SIG_DOUT, SIG_JACP
 
         _NULL = (Kernel(_null.jacp, SIG_JACP), Kernel(_null.djac, SIG_DJAC), Kernel(_null.dout, SIG_DOUT))
     return _NULL

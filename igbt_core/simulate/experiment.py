@@ -10,7 +10,7 @@ from typing import Any
 import numpy as np
 import sympy as sp
 
-from ..models.symbolic import SymbolicSystem
+from igbt_core.models.symbolic import SymbolicSystem
 
 __all__ = ["Experiment", "ExperimentError", "segments", "initial_state_vector"]
 

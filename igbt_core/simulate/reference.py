@@ -13,7 +13,7 @@ import numpy as np
 import sympy as sp
 from scipy.integrate import odeint, solve_ivp
 
-from ..models.symbolic import SymbolicSystem
+from igbt_core.models.symbolic import SymbolicSystem
 
 __all__ = ["integrate_segments", "numpy_functions", "augmented_rhs"]
 

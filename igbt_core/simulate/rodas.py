@@ -23,7 +23,7 @@ import math
 import numpy as np
 from numba import njit, prange, types
 
-from ._signatures import FT_DJAC, FT_DOUT, FT_JAC, FT_JACP, FT_OUT, FT_RHS
+from igbt_core.simulate._signatures import FT_DJAC, FT_DOUT, FT_JAC, FT_JACP, FT_OUT, FT_RHS
 
 __all__ = ["integrate_batch", "integrate_batch_serial", "STATUS"]
 

@@ -11,7 +11,7 @@ package, and two small helpers the page uses besides the public API.
   (``job_status``: the newest re-identification job; ``diagnose_job``: ``"<id>:<status>"`` of the
   newest diagnosis job, if any). A stream lasts at most
   ``IGBT_LONG_POLL_MAX_SECONDS`` (like a long-poll); the page reconnects.
-* ``GET /dashboard/effects`` (read role): the effect library (``igbt_core.effects``) with the targets
+* ``GET /dashboard/effects`` (read role): the effect library (``igbt_core.discovery.effects``) with the targets
   each effect applies to in the study's current model, for the page's "add an effect" form.
 
 Everything the page shows comes from the key-scoped API with the key the user typed in (kept in
@@ -183,7 +183,7 @@ async def events(request: Request, principal: ReadAuth, settings: SettingsDep) -
 # ----------------------------------------------------------------------------------------- effects
 @functools.lru_cache(maxsize=16)
 def _library(spec_json: str) -> list[dict[str, Any]]:
-    from igbt_core.effects import EFFECTS
+    from igbt_core.discovery.effects import EFFECTS
     from igbt_core.models.spec import ModelSpec
 
     spec = ModelSpec.from_json(spec_json)
@@ -208,5 +208,5 @@ def effect_library(request: Request, study_id: str) -> dict[str, Any]:
 
 @router.get("/dashboard/effects")
 async def effects(request: Request, principal: ReadAuth) -> JSONResponse:
-    """The effects of ``igbt_core.effects`` and the targets they apply to in the current model."""
+    """The effects of ``igbt_core.discovery.effects`` and the targets they apply to in the current model."""
     return JSONResponse(await run_in_threadpool(effect_library, request, principal.study_id))

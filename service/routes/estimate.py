@@ -102,7 +102,7 @@ async def predict(experiment_id: str, body: PredictRequest, request: Request, pr
     config, spec, est, data, t_grid, revision, model_version = await run_in_threadpool(
         _predict_args, request, principal.study_id, experiment_id, body)
     if not online_available():
-        raise UnavailableError("the compute engine (igbt_core.online) is not installed on this server")
+        raise UnavailableError("the compute engine (igbt_core.estimation.online) is not installed on this server")
     future = predictor.submit(run_predict, config, spec, est, data, t_grid)
     try:
         traj = await asyncio.wait_for(asyncio.wrap_future(future), settings.predict_timeout_seconds)

@@ -35,14 +35,14 @@ def free_port() -> int:
 
 
 def case_study_bodies() -> list[dict[str, Any]]:
-    from igbt_core.dataset import case_study_dataset
+    from igbt_core.study.dataset import case_study_dataset
 
     return case_study_dataset().experiment_bodies()
 
 
 def av1_measurements() -> list[dict[str, Any]]:
     """The case study's noisy AV1 data, one dict per (t, output), in time order."""
-    from igbt_core.dataset import case_study_dataset
+    from igbt_core.study.dataset import case_study_dataset
 
     ms = [m for m in case_study_dataset().measurements if m.experiment_id == "AV1"]
     return [{"t": m.t, "output": m.output, "value": m.value} for m in sorted(ms, key=lambda m: (m.t, m.output))]

@@ -15,7 +15,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 from igbt_client.replay import Dataset, groups, load_dataset, main, replay
 
-from igbt_core import dataset as core
+from igbt_core.study import dataset as core
 
 
 def write_case_study(root: Path, ids: tuple[str, ...] = ("AV1", "AV2", "CV"), n_times: int | None = None,

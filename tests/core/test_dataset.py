@@ -4,8 +4,8 @@ import json
 
 import pytest
 
-from igbt_core.dataset import case_study_dataset, load_dataset, save_dataset
 from igbt_core.simulate import ExperimentError
+from igbt_core.study.dataset import case_study_dataset, load_dataset, save_dataset
 
 
 def test_case_study_roundtrip(tmp_path):

@@ -7,13 +7,13 @@ import numba
 import numpy as np
 import pytest
 
-from igbt_core.casestudy import case_study, experiments, load_data
-from igbt_core.diagnostics import diagnose, runs_test, scan_threshold, validation_problem
+from igbt_core.discovery.diagnostics import diagnose, runs_test, scan_threshold, validation_problem
+from igbt_core.estimation.noise import NoiseModel
+from igbt_core.estimation.problem import Measurement, Problem, measurements_from_tables
+from igbt_core.estimation.refinement import Tracker, local_refine
 from igbt_core.models import fedbatch
-from igbt_core.noise import NoiseModel
-from igbt_core.problem import Measurement, Problem, measurements_from_tables
-from igbt_core.refinement import Tracker, local_refine
 from igbt_core.simulate import simulate
+from igbt_core.study.casestudy import case_study, experiments, load_data
 
 
 @pytest.fixture(autouse=True, scope="module")

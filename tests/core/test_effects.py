@@ -7,19 +7,19 @@ import numpy as np
 import pytest
 import sympy as sp
 
-from igbt_core.casestudy import case_study, experiments
-from igbt_core.effects import (
+from igbt_core.discovery.effects import (
     EFFECTS,
     apply_effect,
     apply_request,
     custom_effect,
     custom_term,
-    extend_experiments,
     roles,
 )
+from igbt_core.estimation.noise import NoiseModel
 from igbt_core.models import ModelSpec, Parameter, SpecError, State, fedbatch, fedbatch_haldane
-from igbt_core.noise import NoiseModel
 from igbt_core.simulate import Experiment, simulate
+from igbt_core.simulate.initial_states import extend_experiments
+from igbt_core.study.casestudy import case_study, experiments
 
 EXPECTED_TARGETS = {
     "haldane": ["r_X"],  # r_P already has substrate inhibition

@@ -8,11 +8,11 @@ import time
 import numpy as np
 import pytest
 
-from igbt_core import casestudy as cs
 from igbt_core.engine import ExecutionReport, dask_client, execute, screen_distributed
+from igbt_core.estimation.sampling import latin_hypercube_log10
 from igbt_core.models import fedbatch
-from igbt_core.sampling import latin_hypercube_log10
 from igbt_core.simulate import simulate
+from igbt_core.study import casestudy as cs
 
 
 def _slow_square(x):
@@ -69,9 +69,9 @@ def test_worker_death_is_survived_and_reported(client):
 
 
 def test_online_screening_offloads_to_dask_with_identical_estimate(client, monkeypatch):
-    from igbt_core.online import StudyConfig, reidentify
-    from igbt_core.problem import Measurement
-    from igbt_core.screening import _dask_clients
+    from igbt_core.estimation.online import StudyConfig, reidentify
+    from igbt_core.estimation.problem import Measurement
+    from igbt_core.estimation.screening import _dask_clients
 
     cfg = StudyConfig(model=fedbatch(), noise=StudyConfig.default().noise, n_sim=60, n_ref=2, seed=4)
     data = cs.load_data("noisy")

@@ -11,10 +11,8 @@ import numba
 import numpy as np
 import pytest
 
-from igbt_core.casestudy import case_study, experiments, load_data
-from igbt_core.effects import EFFECTS, custom_effect, extend_experiments
-from igbt_core.identifiability import structural_identifiability
-from igbt_core.improve import (
+from igbt_core.discovery.effects import EFFECTS, custom_effect
+from igbt_core.discovery.improve import (
     RefitBudget,
     analyse_improvements,
     error_summary,
@@ -22,12 +20,15 @@ from igbt_core.improve import (
     improvement_report,
     problem_for,
 )
-from igbt_core.methods import identify, preset
-from igbt_core.metrics import nrmse_table, nrmse_total
+from igbt_core.estimation.methods import identify, preset
+from igbt_core.estimation.metrics import nrmse_table, nrmse_total
+from igbt_core.estimation.noise import NoiseModel
+from igbt_core.estimation.problem import Measurement, Problem, measurements_from_tables
+from igbt_core.identifiability import structural_identifiability
 from igbt_core.models import fedbatch, fedbatch_haldane
-from igbt_core.noise import NoiseModel
-from igbt_core.problem import Measurement, Problem, measurements_from_tables
 from igbt_core.simulate import Experiment, simulate
+from igbt_core.simulate.initial_states import extend_experiments
+from igbt_core.study.casestudy import case_study, experiments, load_data
 
 PLANT = dict(Y_SX=5.0, mu_maxX=0.2, K_SX=6.0, K_PX=0.1, Y_SP=1.0, mu_maxP=0.01, k_m=1.0, k_i=0.5)
 #: scenarios refit baseline and candidates alike with one LHS start fewer than the default (test time)

@@ -7,10 +7,10 @@ import pytest
 from scipy.integrate import solve_ivp
 from scipy.linalg import expm, expm_frechet
 
-from igbt_core import casestudy as cs
 from igbt_core.models import ModelSpec, fedbatch, fedbatch_haldane
 from igbt_core.simulate import STATUS, Experiment, SimOptions, prepare, simulate
 from igbt_core.simulate.reference import augmented_rhs, integrate_segments, numpy_functions
+from igbt_core.study import casestudy as cs
 
 
 def _spec(name, states, params, derivs, outputs, inputs=(), constants=None, nonneg=True):

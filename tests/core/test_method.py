@@ -3,14 +3,14 @@
 import numpy as np
 import pytest
 
-from igbt_core import casestudy as cs
-from igbt_core.methods import identify, preset
+from igbt_core.estimation.methods import identify, preset
+from igbt_core.estimation.noise import NoiseModel
+from igbt_core.estimation.problem import Measurement, Problem, measurements_from_tables
+from igbt_core.estimation.sampling import latin_hypercube_log10
+from igbt_core.estimation.screening import ScreeningCache
 from igbt_core.models import fedbatch
-from igbt_core.noise import NoiseModel
-from igbt_core.problem import Measurement, Problem, measurements_from_tables
-from igbt_core.sampling import latin_hypercube_log10
-from igbt_core.screening import ScreeningCache
 from igbt_core.simulate import SimOptions, compile_model
+from igbt_core.study import casestudy as cs
 
 THETA = cs.case_study().pseudo_true_paper
 
@@ -147,7 +147,7 @@ def test_same_seed_same_result_and_history_monotone():
 
 def test_gradient_solver_reaches_least_squares_optimum():
     prob = _problem()
-    from igbt_core.refinement import Tracker, local_refine
+    from igbt_core.estimation.refinement import Tracker, local_refine
 
     lo, hi = prob.log10_bounds()
     x0 = np.log10(THETA)

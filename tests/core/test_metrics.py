@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from igbt_core.metrics import (
+from igbt_core.estimation.metrics import (
     mean_relative_error,
     median_iqr,
     nrmse,

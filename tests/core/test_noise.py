@@ -7,7 +7,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from igbt_core.noise import NoiseModel, check_sigma, weights
+from igbt_core.estimation.noise import NoiseModel, check_sigma, weights
 
 
 def test_case_study_coefficients_table_ii() -> None:

@@ -2,9 +2,9 @@
 
 import numpy as np
 
-from igbt_core import casestudy as cs
-from igbt_core.online import OnlineState, StudyConfig, predict, reidentify
-from igbt_core.problem import Measurement
+from igbt_core.estimation.online import OnlineState, StudyConfig, predict, reidentify
+from igbt_core.estimation.problem import Measurement
+from igbt_core.study import casestudy as cs
 
 
 def _stream(n_times):
@@ -93,7 +93,7 @@ class _Run:
 
 
 def test_exploration_decision_rules():
-    from igbt_core.online import WARMUP_UPDATES, _explore
+    from igbt_core.estimation.online import WARMUP_UPDATES, _explore
 
     cfg = StudyConfig(model=StudyConfig.default().model, noise=StudyConfig.default().noise, explore_every=4)
     st = OnlineState(model_key="k", updates=WARMUP_UPDATES + 1, meta={"last_fit": {"objective": 50.0,

@@ -9,9 +9,9 @@ from typing import Any
 
 import pytest
 
-from igbt_core.methods import preset
-from igbt_core.pseudo_true import load_or_compute
-from igbt_core.reproduce import TIMING_FIELDS, build_tasks, compress_runs, matched_config, reproduce
+from igbt_core.estimation.methods import preset
+from igbt_core.study.pseudo_true import load_or_compute
+from igbt_core.study.reproduce import TIMING_FIELDS, build_tasks, compress_runs, matched_config, reproduce
 
 SMALL: dict[str, Any] = {
     "runs": 2,

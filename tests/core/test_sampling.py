@@ -5,7 +5,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from igbt_core.sampling import (
+from igbt_core.estimation.sampling import (
     check_log10_box,
     latin_hypercube_log10,
     latin_hypercube_unit,

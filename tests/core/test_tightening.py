@@ -7,8 +7,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from igbt_core.sampling import latin_hypercube_log10
-from igbt_core.tightening import (
+from igbt_core.estimation.sampling import latin_hypercube_log10
+from igbt_core.estimation.tightening import (
     TightenedBox,
     ig_tightening,
     joint_elites,

@@ -16,7 +16,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "e2e"))
 from e2e_helpers import ROOT, Server, service_env  # noqa: E402
 from igbt_client import Client  # noqa: E402
 
-from igbt_core.casestudy import experiments, load_data  # noqa: E402
+from igbt_core.study.casestudy import experiments, load_data  # noqa: E402
 from service import Settings, create_key, create_study  # noqa: E402
 
 CHROMIUM = Path(os.environ.get("IGBT_TEST_CHROMIUM", "/usr/bin/chromium"))

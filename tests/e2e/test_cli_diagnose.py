@@ -4,7 +4,7 @@ import json
 import subprocess
 import sys
 
-from igbt_core.dataset import case_study_dataset, save_dataset
+from igbt_core.study.dataset import case_study_dataset, save_dataset
 
 
 def test_diagnose_cli_contract(tmp_path):

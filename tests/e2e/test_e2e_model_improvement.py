@@ -14,7 +14,7 @@ import igbt_client
 import pytest
 from e2e_helpers import Server, service_env
 
-from igbt_core.dataset import case_study_dataset
+from igbt_core.study.dataset import case_study_dataset
 from service import Settings, create_key, create_study
 
 CONFIG = {"model": "fedbatch", "n_sim": 300, "n_ref": 3}

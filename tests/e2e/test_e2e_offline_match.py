@@ -12,7 +12,7 @@ import httpx
 import numpy as np
 from e2e_helpers import Server, service_env
 
-from igbt_core.casestudy import experiments, load_data
+from igbt_core.study.casestudy import experiments, load_data
 from service import Settings, create_key, create_study
 
 CONFIG = {"model": "fedbatch", "n_sim": 300, "n_best": 10, "n_ref": 3, "max_nfev": 100, "m_id": "table3", "seed": 1}

@@ -8,7 +8,7 @@ from pathlib import Path
 import httpx
 from e2e_helpers import Proc, Server, service_env
 
-from igbt_core.casestudy import experiments, load_data
+from igbt_core.study.casestudy import experiments, load_data
 from service import Settings, create_key, create_study
 
 CONFIG = {"model": "fedbatch", "n_sim": 40, "n_best": 5, "n_ref": 1, "max_nfev": 20, "seed": 3}

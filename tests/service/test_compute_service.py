@@ -1,4 +1,4 @@
-"""With the real estimator (igbt_core.online): the in-process worker answers every revision and
+"""With the real estimator (igbt_core.estimation.online): the in-process worker answers every revision and
 ``predict`` returns bands. Small budgets keep this light."""
 
 from __future__ import annotations
@@ -8,7 +8,7 @@ from typing import Any
 from fastapi.testclient import TestClient
 from service_helpers import make_env, make_settings
 
-from igbt_core.casestudy import experiments, load_data
+from igbt_core.study.casestudy import experiments, load_data
 
 CONFIG = {"model": "fedbatch", "n_sim": 40, "n_best": 5, "n_ref": 1, "max_nfev": 20, "seed": 1}
 

@@ -15,7 +15,7 @@ import pytest
 from service_helpers import EXPERIMENT, Env, assert_error, make_env, make_settings
 from sqlalchemy import select, update
 
-from igbt_core.dataset import case_study_dataset
+from igbt_core.study.dataset import case_study_dataset
 from service import Worker, create_app, create_key, create_study, jobs, store
 from service.db import read_session, write_session
 from service.models import Job, utcnow

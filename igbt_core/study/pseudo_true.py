@@ -28,14 +28,14 @@ from typing import Any
 
 import numpy as np
 
-from .casestudy import OUTPUTS, case_study, experiments, load_data
-from .metrics import nrmse_table, nrmse_total
-from .models.builtin import fedbatch
-from .noise import NoiseModel
-from .problem import Problem, measurements_from_tables
-from .refinement import Tracker, ga_hybrid, lhs_starts, local_refine
-from .simulate import compile_model, prepare, simulate
-from .simulate.experiment import Experiment
+from igbt_core.estimation.metrics import nrmse_table, nrmse_total
+from igbt_core.estimation.noise import NoiseModel
+from igbt_core.estimation.problem import Problem, measurements_from_tables
+from igbt_core.estimation.refinement import Tracker, ga_hybrid, lhs_starts, local_refine
+from igbt_core.models.builtin import fedbatch
+from igbt_core.simulate import compile_model, prepare, simulate
+from igbt_core.simulate.experiment import Experiment
+from igbt_core.study.casestudy import OUTPUTS, case_study, experiments, load_data
 
 __all__ = [
     "RESULTS_DIR",
@@ -51,7 +51,7 @@ __all__ = [
     "load_or_compute",
 ]
 
-RESULTS_DIR = Path(__file__).resolve().parents[1] / "docs" / "results"
+RESULTS_DIR = Path(__file__).resolve().parents[2] / "docs" / "results"
 PSEUDO_TRUE_PATH = RESULTS_DIR / "pseudo_true.json"
 NOISY_OPTIMUM_PATH = RESULTS_DIR / "noisy_optimum.json"
 RSE_THRESHOLD = 0.5

@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from .simulate.experiment import Experiment
+from igbt_core.simulate.experiment import Experiment
 
 __all__ = [
     "DATA_DIR",

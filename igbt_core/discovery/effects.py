@@ -44,9 +44,8 @@ import numpy as np
 import sympy as sp
 from sympy.printing.str import StrPrinter
 
-from .models.expr import ExpressionError, parse_expression
-from .models.spec import ModelSpec, Parameter, SpecError, State
-from .simulate.experiment import Experiment
+from igbt_core.models.expr import ExpressionError, parse_expression
+from igbt_core.models.spec import ModelSpec, Parameter, SpecError, State
 
 __all__ = [
     "EFFECTS",
@@ -56,7 +55,6 @@ __all__ = [
     "apply_request",
     "custom_effect",
     "custom_term",
-    "extend_experiments",
     "expression_string",
 ]
 
@@ -945,49 +943,3 @@ def apply_request(spec: ModelSpec, request: Mapping[str, Any]) -> ModelSpec:
         if req not in request:
             raise SpecError("required", field=req)
     return apply_effect(spec, request["effect"], request["target"], request.get("options"))
-
-
-# --------------------------------------------------------------------------------------------
-# Experiments for extended models
-# --------------------------------------------------------------------------------------------
-
-
-def _covered_states(spec: ModelSpec, initial_state: Mapping[str, float]) -> set[str]:
-    covered = set()
-    for key in initial_state:
-        if key in spec.state_names:
-            covered.add(key)
-        elif key in spec.outputs:
-            num, _ = sp.fraction(sp.together(_raw(spec, spec.outputs[key], f"outputs.{key}")))
-            if isinstance(num, sp.Symbol):
-                covered.add(num.name)
-    return covered
-
-
-def extend_experiments(spec: ModelSpec, experiments: Sequence[Experiment]) -> list[Experiment]:
-    """Experiments with initial values for states they do not give (states added by effects).
-
-    The value of a missing state ``s`` is ``experiment.constants["s_0"]`` if given, else the
-    spec's constant ``s_0`` (``lag`` sets ``a_X_0 = 0``); a state with neither raises
-    ``SpecError`` naming ``initial_state.<s>``. Constants of the experiment that the spec does
-    not know (e.g. a plant's fixed ``K_IS``) are dropped only if they are such ``*_0`` values.
-    """
-    out = []
-    for e in experiments:
-        covered = _covered_states(spec, e.initial_state)
-        x0 = dict(e.initial_state)
-        for s in spec.state_names:
-            if s in covered:
-                continue
-            key = f"{s}_0"
-            if key in e.constants:
-                x0[s] = float(e.constants[key])
-            elif key in spec.constants:
-                x0[s] = float(spec.constants[key])
-            else:
-                raise SpecError(
-                    f"no initial value for state {s!r} in experiment {e.id!r} and no constant {key}",
-                    field=f"initial_state.{s}",
-                )
-        out.append(replace(e, initial_state=x0) if x0 != dict(e.initial_state) else e)
-    return out

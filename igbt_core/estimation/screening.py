@@ -1,7 +1,7 @@
 """Stage 1 screening: LHS in log10 space, per-sample trajectories cached and re-ranked.
 
 The :class:`ScreeningCache` holds the samples, each sample's outputs on each experiment's time
-grid and the per-task status. Ranking against a :class:`~igbt_core.problem.Problem` reads the
+grid and the per-task status. Ranking against a :class:`~igbt_core.estimation.problem.Problem` reads the
 cached outputs at the measurement times — no new simulation — so measurements can be added
 online and re-ranked at once. A changed experiment (new inputs) re-simulates only that
 experiment; a changed model invalidates the cache.
@@ -19,12 +19,12 @@ from typing import Any
 
 import numpy as np
 
-from .models.codegen import CompiledModel
-from .problem import Problem
-from .sampling import latin_hypercube_log10
-from .simulate.batch import SimOptions, compile_model, simulate
-from .simulate.experiment import Experiment
-from .tightening import TightenedBox, ig_tightening, joint_elites, joint_tightening, output_elites
+from igbt_core.estimation.problem import Problem
+from igbt_core.estimation.sampling import latin_hypercube_log10
+from igbt_core.estimation.tightening import TightenedBox, ig_tightening, joint_elites, joint_tightening, output_elites
+from igbt_core.simulate.batch import SimOptions, compile_model, simulate
+from igbt_core.simulate.codegen import CompiledModel
+from igbt_core.simulate.experiment import Experiment
 
 __all__ = ["ScreeningCache", "Ranking", "screen", "tighten", "experiment_signature"]
 
@@ -115,7 +115,7 @@ class ScreeningCache:
         scheduler = os.environ.get("IGBT_DASK_SCHEDULER")
         if scheduler and spec is not None and options is None:
             # offload: chunks of samples on the Dask cluster; identical numbers to one local batch
-            from .engine import dask_client, screen_distributed
+            from igbt_core.engine import dask_client, screen_distributed
 
             client = _dask_clients.get(scheduler) or _dask_clients.setdefault(scheduler, dask_client(scheduler))
             n_workers = max(len(client.scheduler_info().get("workers", {})), 1)

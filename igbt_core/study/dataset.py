@@ -15,8 +15,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from .problem import Measurement
-from .simulate.experiment import Experiment, ExperimentError
+from igbt_core.estimation.problem import Measurement
+from igbt_core.simulate.experiment import Experiment, ExperimentError
 
 __all__ = ["Dataset", "load_dataset", "save_dataset", "case_study_dataset", "experiment_from_body"]
 
@@ -123,8 +123,8 @@ def save_dataset(directory: str | Path, experiments: Sequence[Experiment], measu
 
 def case_study_dataset(kind: str = "noisy") -> Dataset:
     """The pinned case study (AV1, AV2 fit; CV validate) in the dataset format."""
-    from . import casestudy as cs
-    from .problem import measurements_from_tables
+    from igbt_core.estimation.problem import measurements_from_tables
+    from igbt_core.study import casestudy as cs
 
     exps = tuple(e.with_t_out(()) for e in cs.experiments())
     return Dataset(exps, tuple(measurements_from_tables(cs.load_data(kind))))

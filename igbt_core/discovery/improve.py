@@ -1,6 +1,6 @@
 """Which physical effect is missing? Rank candidate effects by refitting extended models.
 
-For every applicable candidate (effect × target, :mod:`igbt_core.effects`) the extended model is
+For every applicable candidate (effect × target, :mod:`igbt_core.discovery.effects`) the extended model is
 built (M_id recomputed), refitted with a warm start (the refitted baseline estimate plus the
 effect's neutral new parameters) and ``n_starts`` LHS starts in a box around the estimate (new
 parameters over their prior range). The baseline is refitted first with the same number of
@@ -38,15 +38,16 @@ from typing import Any
 import numpy as np
 from scipy import stats
 
-from .diagnostics import Diagnostics, Failure, diagnose, validation_problem
-from .effects import EFFECTS, Effect, extend_experiments
-from .identifiability import structural_identifiability
-from .models.spec import ModelSpec
-from .online import uncertainty
-from .problem import Problem
-from .refinement import Tracker, lhs_starts, local_refine
-from .simulate.batch import compile_model, simulate
-from .simulate.experiment import Experiment
+from igbt_core.discovery.diagnostics import Diagnostics, Failure, diagnose, validation_problem
+from igbt_core.discovery.effects import EFFECTS, Effect
+from igbt_core.estimation.online import uncertainty
+from igbt_core.estimation.problem import Problem
+from igbt_core.estimation.refinement import Tracker, lhs_starts, local_refine
+from igbt_core.identifiability import structural_identifiability
+from igbt_core.models.spec import ModelSpec
+from igbt_core.simulate.batch import compile_model, simulate
+from igbt_core.simulate.experiment import Experiment
+from igbt_core.simulate.initial_states import extend_experiments
 
 __all__ = [
     "Candidate",
@@ -410,14 +411,15 @@ def _nrmse_sum(d: Diagnostics) -> tuple[float, float | None]:
 def _variants(spec: ModelSpec, experiments: Sequence[Experiment]) -> list[tuple[str, Experiment]]:
     """Variations of the given experiments: initial substrate/biomass × 4 and × ¼, feeds × 3, feeding
     stopped halfway (starvation), horizon × 1.5 (inputs unchanged, so feeds end as planned)."""
-    from .effects import _covered_states, roles
+    from igbt_core.discovery.effects import roles
+    from igbt_core.simulate.initial_states import covered_states
 
     r = roles(spec)
     scalable = set(r["biomass"]) | set(r["substrates"])
     out = []
     for e in experiments:
         for key, v in e.initial_state.items():
-            if not v or not _covered_states(spec, {key: v}) & scalable:
+            if not v or not covered_states(spec, {key: v}) & scalable:
                 continue
             for f in (4.0, 0.25):
                 x0 = {**e.initial_state, key: v * f}
@@ -612,8 +614,8 @@ def analyse_improvements(
     ``box`` (log10 lower, upper): a tightened box for the base parameters' LHS starts instead
     of ``x ± budget.box_log10``. ``close_margin``: a runner-up within this ΔBIC of the best is
     reported as near-equivalent, with the experiment that separates them. ``effects``: names in
-    :data:`~igbt_core.effects.EFFECTS` or :class:`~igbt_core.effects.Effect` objects (e.g.
-    :func:`~igbt_core.effects.custom_effect`).
+    :data:`~igbt_core.discovery.effects.EFFECTS` or :class:`~igbt_core.discovery.effects.Effect` objects (e.g.
+    :func:`~igbt_core.discovery.effects.custom_effect`).
     """
     if not isinstance(rng, np.random.Generator):
         raise TypeError("rng must be a numpy.random.Generator")
@@ -824,7 +826,7 @@ def fit_and_report(
 
     The report gains ``"estimate"``: how the estimate was obtained (method, Φ, N_eval, seconds).
     """
-    from .methods import identify, preset
+    from igbt_core.estimation.methods import identify, preset
 
     problem = Problem(spec, extend_experiments(spec, experiments), measurements, noise)
     estimate: dict[str, Any] = {"method": "given"}

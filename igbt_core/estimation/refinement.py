@@ -22,8 +22,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.optimize import differential_evolution, least_squares, minimize
 
-from .problem import Problem
-from .sampling import latin_hypercube_log10
+from igbt_core.estimation.problem import Problem
+from igbt_core.estimation.sampling import latin_hypercube_log10
 
 __all__ = ["LocalRun", "RefinementResult", "local_refine", "multistart", "ga_hybrid", "Tracker"]
 

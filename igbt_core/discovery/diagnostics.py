@@ -37,9 +37,9 @@ import sympy as sp
 from scipy import stats
 from scipy.linalg import solve_triangular
 
-from .metrics import nrmse
-from .models.expr import parse_expression
-from .problem import Problem
+from igbt_core.estimation.metrics import nrmse
+from igbt_core.estimation.problem import Problem
+from igbt_core.models.expr import parse_expression
 
 __all__ = ["Diagnostics", "Failure", "SeriesTest", "diagnose", "runs_test", "scan_threshold", "validation_problem"]
 

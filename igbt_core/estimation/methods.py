@@ -21,10 +21,10 @@ from typing import Any
 
 import numpy as np
 
-from .problem import Problem
-from .refinement import RefinementResult, ga_hybrid, lhs_starts, multistart
-from .screening import Ranking, ScreeningCache, screen, tighten
-from .tightening import TightenedBox
+from igbt_core.estimation.problem import Problem
+from igbt_core.estimation.refinement import RefinementResult, ga_hybrid, lhs_starts, multistart
+from igbt_core.estimation.screening import Ranking, ScreeningCache, screen, tighten
+from igbt_core.estimation.tightening import TightenedBox
 
 __all__ = ["MethodConfig", "PRESETS", "preset", "identify", "IdentificationResult"]
 
@@ -140,7 +140,7 @@ def identify(
     cfg = preset(method) if isinstance(method, str) else method
     t0 = time.perf_counter()
     if cfg.tightening == "ig" and m_id is None:
-        from .identifiability import structural_identifiability
+        from igbt_core.identifiability import structural_identifiability
 
         m_id = structural_identifiability(problem.model.to_symbolic(), rng=np.random.default_rng(0)).m_id
     start_counter = problem.counter.copy()

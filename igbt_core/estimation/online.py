@@ -23,18 +23,18 @@ from typing import Any
 
 import numpy as np
 
-from .effects import extend_experiments
-from .identifiability import structural_identifiability
-from .metrics import nrmse
-from .models.builtin import fedbatch, get_builtin
-from .models.spec import ModelSpec, SpecError
-from .noise import NoiseModel
-from .problem import Measurement, Problem
-from .refinement import Tracker, lhs_starts, local_refine
-from .screening import ScreeningCache, tighten
-from .simulate.batch import compile_model, prepare, simulate
-from .simulate.experiment import Experiment
-from .tightening import TightenedBox
+from igbt_core.estimation.metrics import nrmse
+from igbt_core.estimation.noise import NoiseModel
+from igbt_core.estimation.problem import Measurement, Problem
+from igbt_core.estimation.refinement import Tracker, lhs_starts, local_refine
+from igbt_core.estimation.screening import ScreeningCache, tighten
+from igbt_core.estimation.tightening import TightenedBox
+from igbt_core.identifiability import structural_identifiability
+from igbt_core.models.builtin import TABLE3_M_ID, fedbatch, get_builtin
+from igbt_core.models.spec import ModelSpec, SpecError
+from igbt_core.simulate.batch import compile_model, prepare, simulate
+from igbt_core.simulate.experiment import Experiment
+from igbt_core.simulate.initial_states import extend_experiments
 
 __all__ = [
     "StudyConfig",
@@ -223,9 +223,7 @@ def dense_grid(experiment: Experiment, points: int = GRID_POINTS) -> np.ndarray:
 def _m_id(config: StudyConfig) -> tuple[np.ndarray, str]:
     if isinstance(config.m_id, str):
         if config.m_id == "table3":
-            from .casestudy import case_study
-
-            return case_study().m_id_table3.astype(np.int8), "paper's Table III (supplied)"
+            return np.array(TABLE3_M_ID, dtype=np.int8), "paper's Table III (supplied)"
         result = structural_identifiability(config.model.to_symbolic(), rng=np.random.default_rng(0))
         return result.m_id.astype(np.int8), result.assumption
     return np.asarray(config.m_id, dtype=np.int8), "supplied by the user"
@@ -358,7 +356,7 @@ def reidentify(
     t0 = time.perf_counter()
     new_sims = 0
     if state.cache is None:
-        from .sampling import latin_hypercube_log10
+        from igbt_core.estimation.sampling import latin_hypercube_log10
 
         samples = latin_hypercube_log10(config.n_sim, prior_lo, prior_hi, np.random.default_rng(config.seed))
         state.cache = ScreeningCache(model_key=compiled.key, samples=samples, seed=config.seed)

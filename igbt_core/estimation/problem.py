@@ -15,10 +15,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .models.spec import ModelSpec
-from .noise import NoiseModel
-from .simulate.batch import PreparedExperiments, SimOptions, SimulationResult, compile_model, prepare, simulate
-from .simulate.experiment import Experiment
+from igbt_core.estimation.noise import NoiseModel
+from igbt_core.models.spec import ModelSpec
+from igbt_core.simulate.batch import PreparedExperiments, SimOptions, SimulationResult, compile_model, prepare, simulate
+from igbt_core.simulate.experiment import Experiment
 
 __all__ = ["Measurement", "Problem", "EvaluationCounter", "measurements_from_tables"]
 

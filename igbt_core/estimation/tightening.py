@@ -1,7 +1,7 @@
 """Stage 1 bound tightening: joint (paper eq 9) and identifiability-guided (eq 10).
 
 Inputs are the Stage 1 screening samples ``samples`` of shape (n, d) in LINEAR units
-(from :func:`igbt_core.sampling.latin_hypercube_log10`), their objective values, and a
+(from :func:`igbt_core.estimation.sampling.latin_hypercube_log10`), their objective values, and a
 feasibility mask. Elites are chosen by :func:`joint_elites` (joint objective, eq 3) or
 :func:`output_elites` (single-output objectives, eq 5); pools are turned into a
 :class:`TightenedBox` by :func:`joint_tightening` or :func:`ig_tightening`.
@@ -31,7 +31,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from igbt_core.sampling import check_log10_box
+from igbt_core.estimation.sampling import check_log10_box
 
 __all__ = [
     "TightenedBox",

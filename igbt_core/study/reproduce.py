@@ -7,7 +7,7 @@ settings, not on the number of workers. For each run we record (eqs 21–26):
 
 * NRMSE_{e,ℓ} and NRMSE_total over AV1, AV2 and CV (model prediction with θ̂ vs the noisy
   measurements; CV is predicted, never fitted);
-* ε_j and ε̄ against θ^pseudo (:mod:`igbt_core.pseudo_true`), and ε̄ over the practically
+* ε_j and ε̄ against θ^pseudo (:mod:`igbt_core.study.pseudo_true`), and ε̄ over the practically
   identifiable subset (FIM rule, see there);
 * Φ(θ̂), its relative gap to the reference optimum Φ* of the noisy problem, N_eval, the
   simulation counts, the run time and the convergence history (best Φ vs N_eval).
@@ -48,11 +48,13 @@ from typing import Any
 
 import numpy as np
 
-from .casestudy import OUTPUTS, case_study
-from .methods import GRIDS, MethodConfig, identify, preset
-from .metrics import median_iqr, relative_parameter_error, success_fraction
-from .problem import Problem
-from .pseudo_true import (
+from igbt_core.estimation.methods import GRIDS, MethodConfig, identify, preset
+from igbt_core.estimation.metrics import median_iqr, relative_parameter_error, success_fraction
+from igbt_core.estimation.problem import Problem
+from igbt_core.estimation.screening import screen, tighten
+from igbt_core.estimation.tightening import joint_elites, output_elites
+from igbt_core.study.casestudy import OUTPUTS, case_study
+from igbt_core.study.pseudo_true import (
     EVALUATED_EXPERIMENTS,
     NOISY_OPTIMUM_PATH,
     PSEUDO_TRUE_PATH,
@@ -60,8 +62,6 @@ from .pseudo_true import (
     case_study_problem,
     load_or_compute,
 )
-from .screening import screen, tighten
-from .tightening import joint_elites, output_elites
 
 __all__ = [
     "METHODS",
@@ -172,8 +172,8 @@ def m_id_matrix(source: str = "table3") -> np.ndarray:
     if source == "table3":
         return np.asarray(case_study().m_id_table3, dtype=np.int8)
     if source == "computed":
-        from .identifiability import structural_identifiability
-        from .models.builtin import fedbatch
+        from igbt_core.identifiability import structural_identifiability
+        from igbt_core.models.builtin import fedbatch
 
         return np.asarray(structural_identifiability(fedbatch().to_symbolic()).m_id, dtype=np.int8)
     raise ValueError("m_id must be 'table3' or 'computed'")
@@ -1140,7 +1140,7 @@ def _run_tasks(
 
         wspec = replace(spec, threads=1)  # one numba thread per worker process: ``workers`` cores in all
         if dask:
-            from .engine import ExecutionReport, execute
+            from igbt_core.engine import ExecutionReport, execute
 
             report = ExecutionReport(backend="dask")
             with _single_threaded_children():
