@@ -26,6 +26,7 @@ browser:
 lint: install
 	$(VENV)/bin/ruff check igbt_core service clients tests
 	$(VENV)/bin/mypy igbt_core service clients
+	$(VENV)/bin/lint-imports --no-cache
 
 test: lint browser
 	$(PY) -m pytest -q

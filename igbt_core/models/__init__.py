@@ -1,4 +1,4 @@
-"""Models as data: specs, safe expression parsing, built-in models and kernel code generation."""
+"""Models as data: specs, safe expression parsing and built-in models (code generation: ``igbt_core.simulate``)."""
 
 from igbt_core.models.builtin import BUILTIN_MODELS as BUILTIN_MODELS
 from igbt_core.models.builtin import fedbatch as fedbatch
@@ -11,19 +11,15 @@ from igbt_core.models.spec import Parameter as Parameter
 from igbt_core.models.spec import SpecError as SpecError
 from igbt_core.models.spec import State as State
 from igbt_core.models.symbolic import SymbolicSystem as SymbolicSystem
-from igbt_core.simulate.codegen import CompiledModel as CompiledModel
-from igbt_core.simulate.codegen import compile_system as compile_system
 
 __all__ = [
     "BUILTIN_MODELS",
-    "CompiledModel",
     "ExpressionError",
     "ModelSpec",
     "Parameter",
     "SpecError",
     "State",
     "SymbolicSystem",
-    "compile_system",
     "fedbatch",
     "fedbatch_haldane",
     "get_builtin",
