@@ -1,4 +1,9 @@
-"""How a study is identified: ``StudyConfig`` (model, noise model, budgets, the M_id source)."""
+"""How a study is identified: ``StudyConfig`` (model, noise model, budgets, the M_id source).
+
+The JSON form (:meth:`StudyConfig.to_json` / :meth:`StudyConfig.from_json`) can leave the model
+out (``include_model=False``): a store that keeps the model elsewhere (the service's model
+versions) stores the settings only and passes the model back in ``from_json(data, model=…)``.
+"""
 
 from __future__ import annotations
 
@@ -8,16 +13,23 @@ from typing import Any
 
 import numpy as np
 
+from igbt_core.errors import ConfigError, SpecError
 from igbt_core.estimation.noise import NoiseModel
 from igbt_core.models.builtin import fedbatch, get_builtin
-from igbt_core.models.spec import ModelSpec, SpecError
+from igbt_core.models.spec import ModelSpec
 
-__all__ = ["StudyConfig"]
+__all__ = ["ConfigError", "StudyConfig"]
+
+_INTS = ("n_sim", "n_best", "n_ref", "seed", "max_nfev", "explore_every")
+_FIELDS = {"model", "noise", "m_id", "bounds", *_INTS}
 
 
 @dataclass(frozen=True)
 class StudyConfig:
-    """How a study is identified: model, noise model, budgets and the M_id source."""
+    """How a study is identified: model, noise model, budgets and the M_id source.
+
+    Invalid values raise :class:`~igbt_core.errors.ConfigError` naming the ``field``.
+    """
 
     model: ModelSpec
     noise: NoiseModel
@@ -32,35 +44,32 @@ class StudyConfig:
     explore_every: int = 4
 
     def __post_init__(self) -> None:
-        if not 10 <= self.n_sim <= 20_000:
-            raise ValueError("n_sim: must be between 10 and 20000")
-        if not 1 <= self.n_best <= self.n_sim:
-            raise ValueError("n_best: must be between 1 and n_sim")
-        if not 1 <= self.n_ref <= 50:
-            raise ValueError("n_ref: must be between 1 and 50")
-        if not 5 <= self.max_nfev <= 2000:
-            raise ValueError("max_nfev: must be between 5 and 2000")
-        if not 1 <= self.explore_every <= 1000:
-            raise ValueError("explore_every: must be between 1 and 1000")
+        ranges = {"n_sim": (10, 20_000), "n_best": (1, self.n_sim), "n_ref": (1, 50), "max_nfev": (5, 2000),
+                  "explore_every": (1, 1000)}
+        for name, (lo, hi) in ranges.items():
+            if not lo <= getattr(self, name) <= hi:
+                upper = "n_sim" if name == "n_best" else hi
+                raise ConfigError(f"must be between {lo} and {upper}", field=name)
         missing = [o for o in self.model.output_names if o not in self.noise.outputs]
         if missing:
-            raise ValueError(f"noise: no noise model for output {missing[0]!r}")
+            raise ConfigError(f"no noise model for output {missing[0]!r}", field="noise")
+        self._check_m_id()
+
+    def _check_m_id(self) -> None:
         if isinstance(self.m_id, str):
             if self.m_id not in ("computed", "table3"):
-                raise ValueError("m_id: must be 'computed', 'table3' or a 0/1 matrix")
+                raise ConfigError("must be 'computed', 'table3' or a 0/1 matrix", field="m_id")
             if self.m_id == "table3" and self.model.parameter_names != fedbatch().parameter_names:
-                raise ValueError("m_id: 'table3' applies to the case-study parameters only")
-        else:
-            m = np.asarray(self.m_id)
-            if (
-                m.shape != (len(self.model.output_names), len(self.model.parameter_names))
-                or not np.isin(m, (0, 1)).all()
-            ):
-                raise ValueError("m_id: must be a 0/1 matrix of shape (outputs, parameters)")
+                raise ConfigError("'table3' applies to the case-study parameters only", field="m_id")
+            return
+        m = np.asarray(self.m_id)
+        if m.shape != (len(self.model.output_names), len(self.model.parameter_names)) or not np.isin(m, (0, 1)).all():
+            raise ConfigError("must be a 0/1 matrix of shape (outputs, parameters)", field="m_id")
 
-    def to_json(self) -> dict[str, Any]:
-        return {
-            "model": self.model.to_json(),
+    def to_json(self, *, include_model: bool = True) -> dict[str, Any]:
+        """The config as JSON; ``include_model=False`` leaves the model out (stored elsewhere)."""
+        out: dict[str, Any] = {"model": self.model.to_json()} if include_model else {}
+        return out | {
             "noise": self.noise.to_dict(),
             "n_sim": self.n_sim,
             "n_best": self.n_best,
@@ -72,28 +81,26 @@ class StudyConfig:
         }
 
     @classmethod
-    def from_json(cls, data: Mapping[str, Any]) -> StudyConfig:
-        """Build from JSON; ``model`` may be a built-in name or a spec object. Errors name the field."""
+    def from_json(cls, data: Mapping[str, Any], *, model: ModelSpec | None = None) -> StudyConfig:
+        """Build from JSON. The model is ``model`` if given (then ``data`` must not hold one), else
+        ``data["model"]``: a built-in name or a spec object (default ``"fedbatch"``). Raises
+        :class:`ConfigError` (or ``SpecError`` for the model) naming the field."""
         if not isinstance(data, Mapping):
-            raise ValueError("config: must be an object")
-        unknown = set(data) - {"model", "noise", "n_sim", "n_best", "n_ref", "m_id", "seed", "max_nfev", "bounds",
-                               "explore_every"}
+            raise ConfigError("must be an object", field="config")
+        unknown = set(data) - _FIELDS
         if unknown:
-            raise ValueError(f"{sorted(unknown)[0]}: unknown field")
-        raw_model = data.get("model", "fedbatch")
-        model = get_builtin(raw_model) if isinstance(raw_model, str) else ModelSpec.from_json(raw_model)
+            raise ConfigError("unknown field", field=sorted(unknown)[0])
+        if model is not None and "model" in data:
+            raise ConfigError("given twice (in the config and as the model argument)", field="model")
+        spec = model if model is not None else _model(data.get("model", "fedbatch"))
         if "bounds" in data:
-            bounds = data["bounds"]
-            if not isinstance(bounds, Mapping):
-                raise SpecError("must be an object {parameter: [lower, upper]}", field="bounds")
-            model = model.with_bounds({k: (float(v[0]), float(v[1])) for k, v in bounds.items()}).validate()
-        noise = NoiseModel.from_dict(data["noise"]) if "noise" in data else NoiseModel.case_study()
-        ints = ("n_sim", "n_best", "n_ref", "seed", "max_nfev", "explore_every")
-        kwargs = {k: data[k] for k in (*ints, "m_id") if k in data}
-        for k in ints:
+            spec = _with_bounds(spec, data["bounds"])
+        noise = _noise(data["noise"]) if "noise" in data else NoiseModel.case_study()
+        kwargs = {k: data[k] for k in (*_INTS, "m_id") if k in data}
+        for k in _INTS:
             if k in kwargs and (not isinstance(kwargs[k], int) or isinstance(kwargs[k], bool)):
-                raise ValueError(f"{k}: must be an integer")
-        return cls(model=model, noise=noise, **kwargs)
+                raise ConfigError("must be an integer", field=k)
+        return cls(model=spec, noise=noise, **kwargs)
 
     @classmethod
     def default(cls) -> StudyConfig:
@@ -101,5 +108,23 @@ class StudyConfig:
         return cls(model=fedbatch(), noise=NoiseModel.case_study())
 
     def with_model(self, model: ModelSpec) -> StudyConfig:
-        m_id = self.m_id if isinstance(self.m_id, str) and self.m_id == "computed" else "computed"
-        return replace(self, model=model, m_id=m_id)
+        """The same settings for another model (e.g. one with an effect added): an M_id given for
+        the original model (``table3`` or a matrix) does not carry over, so it is ``computed``."""
+        return replace(self, model=model, m_id="computed")
+
+
+def _model(raw: Any) -> ModelSpec:
+    return get_builtin(raw) if isinstance(raw, str) else ModelSpec.from_json(raw)
+
+
+def _with_bounds(spec: ModelSpec, bounds: Any) -> ModelSpec:
+    if not isinstance(bounds, Mapping):
+        raise SpecError("must be an object {parameter: [lower, upper]}", field="bounds")
+    return spec.with_bounds({k: (float(v[0]), float(v[1])) for k, v in bounds.items()}).validate()
+
+
+def _noise(data: Any) -> NoiseModel:
+    try:
+        return NoiseModel.from_dict(data)
+    except (TypeError, ValueError) as exc:  # NoiseModel's own checks: message only, no field
+        raise ConfigError(str(exc), field="noise") from None

@@ -13,20 +13,12 @@ from fractions import Fraction
 
 import sympy as sp
 
+from igbt_core.errors import ExpressionError
+
 __all__ = ["ExpressionError", "parse_expression", "ALLOWED_FUNCTIONS", "LIMITS"]
 
 #: Size limits for one expression string.
 LIMITS = {"max_chars": 2000, "max_nodes": 500, "max_depth": 40, "max_abs_exponent": 16}
-
-
-class ExpressionError(ValueError):
-    """An expression string was rejected; ``field`` says where, ``token`` what."""
-
-    def __init__(self, message: str, *, field: str = "", token: str = "") -> None:
-        self.field = field
-        self.token = token
-        where = f"{field}: " if field else ""
-        super().__init__(f"{where}{message}")
 
 
 def _min(*args: sp.Expr) -> sp.Expr:

@@ -18,7 +18,8 @@ from typing import Any
 
 import sympy as sp
 
-from igbt_core.models.expr import ExpressionError, parse_expression
+from igbt_core.errors import ExpressionError, SpecError
+from igbt_core.models.expr import parse_expression
 from igbt_core.models.symbolic import SymbolicSystem
 
 __all__ = ["ModelSpec", "Parameter", "State", "SpecError", "SPEC_LIMITS"]
@@ -26,15 +27,6 @@ __all__ = ["ModelSpec", "Parameter", "State", "SpecError", "SPEC_LIMITS"]
 SPEC_LIMITS = {"max_states": 30, "max_parameters": 60, "max_rates": 60, "max_inputs": 10, "max_json_bytes": 200_000}
 _NAME = re.compile(r"^[A-Za-z][A-Za-z0-9_]{0,39}$")
 _RESERVED = {"t", "exp", "log", "sqrt", "tanh", "abs", "min", "max", "pi", "E", "I", "S", "N", "O", "Q"}
-
-
-class SpecError(ValueError):
-    """A model spec is invalid; ``field`` is the dotted path to the fault (e.g. ``rates.r_X``)."""
-
-    def __init__(self, message: str, *, field: str, token: str = "") -> None:
-        self.field = field
-        self.token = token
-        super().__init__(f"{field}: {message}")
 
 
 @dataclass(frozen=True)
@@ -160,7 +152,7 @@ class ModelSpec:
         try:
             expr = parse_expression(text, scope, field=where)  # type: ignore[arg-type]
         except ExpressionError as exc:
-            raise SpecError(str(exc).split(": ", 1)[-1], field=where, token=exc.token) from None
+            raise SpecError(exc.message, field=where, token=exc.token) from None
         if expr.has(sp.zoo, sp.nan, sp.oo, -sp.oo):
             raise SpecError("expression is undefined (division by zero?)", field=where)
         if sp.count_ops(expr) > 5000:

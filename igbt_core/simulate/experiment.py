@@ -10,20 +10,13 @@ from typing import Any
 import numpy as np
 import sympy as sp
 
+from igbt_core.errors import ExperimentError
 from igbt_core.models.symbolic import SymbolicSystem
 
 __all__ = ["Experiment", "ExperimentError", "segments", "initial_state_vector"]
 
 MAX_SEGMENTS = 500
 MAX_OUTPUT_TIMES = 20_000
-
-
-class ExperimentError(ValueError):
-    """An experiment is invalid; ``field`` names the fault (e.g. ``inputs.u_S[2]``)."""
-
-    def __init__(self, message: str, *, field: str) -> None:
-        self.field = field
-        super().__init__(f"{field}: {message}")
 
 
 @dataclass(frozen=True)

@@ -15,8 +15,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from igbt_core.errors import DatasetError, ExperimentError
 from igbt_core.estimation.problem import Measurement
-from igbt_core.simulate.experiment import Experiment, ExperimentError
+from igbt_core.simulate.experiment import Experiment
 
 __all__ = ["Dataset", "load_dataset", "save_dataset", "case_study_dataset", "experiment_from_body"]
 
@@ -62,22 +63,23 @@ def experiment_from_body(body: dict[str, Any], where: str = "experiments[0]") ->
             t0=float(body.get("t0", 0.0)),
         )
     except ExperimentError as exc:
-        raise ExperimentError(str(exc).split(": ", 1)[-1], field=f"{where}.{exc.field}") from None
+        raise exc.with_field(f"{where}.{exc.field}") from None
     except (TypeError, ValueError, AttributeError) as exc:
         raise ExperimentError(f"malformed experiment ({exc})", field=where) from None
 
 
 def load_dataset(directory: str | Path) -> Dataset:
-    """Read a dataset directory; errors name the file, row and column at fault."""
+    """Read a dataset directory; a :class:`~igbt_core.errors.DatasetError` (or ``ExperimentError``)
+    names the file and line at fault in ``field``."""
     root = Path(directory)
     try:
         bodies = json.loads((root / "experiments.json").read_text())
     except FileNotFoundError:
         raise FileNotFoundError(f"{root / 'experiments.json'} not found") from None
     except json.JSONDecodeError as exc:
-        raise ValueError(f"experiments.json: invalid JSON ({exc.msg}, line {exc.lineno})") from None
+        raise DatasetError(f"invalid JSON ({exc.msg}, line {exc.lineno})", field="experiments.json") from None
     if not isinstance(bodies, list):
-        raise ValueError("experiments.json: must be a JSON list of experiment bodies")
+        raise DatasetError("must be a JSON list of experiment bodies", field="experiments.json")
     exps = tuple(experiment_from_body(b, f"experiments[{i}]") for i, b in enumerate(bodies))
     ids = {e.id for e in exps}
     meas: list[Measurement] = []
@@ -86,20 +88,20 @@ def load_dataset(directory: str | Path) -> Dataset:
         reader = csv.DictReader(fh)
         need = {"experiment_id", "time", "output", "value"}
         if reader.fieldnames is None or not need <= set(reader.fieldnames):
-            raise ValueError(f"measurements.csv: header must contain {sorted(need)}")
+            raise DatasetError(f"header must contain {sorted(need)}", field="measurements.csv")
         for row_no, row in enumerate(reader, start=2):
             if row_no > MAX_ROWS:
-                raise ValueError(f"measurements.csv: more than {MAX_ROWS} rows")
+                raise DatasetError(f"more than {MAX_ROWS} rows", field="measurements.csv")
             where = f"measurements.csv line {row_no}"
             if row["experiment_id"] not in ids:
-                raise ValueError(f"{where}: unknown experiment {row['experiment_id']!r}")
+                raise DatasetError(f"unknown experiment {row['experiment_id']!r}", field=where)
             try:
                 t, v = float(row["time"]), float(row["value"])
                 s = float(row["sigma"]) if row.get("sigma") not in (None, "") else None
             except ValueError:
-                raise ValueError(f"{where}: time, value and sigma must be numbers") from None
+                raise DatasetError("time, value and sigma must be numbers", field=where) from None
             if not (math.isfinite(t) and math.isfinite(v)) or (s is not None and not (math.isfinite(s) and s > 0)):
-                raise ValueError(f"{where}: non-finite value or non-positive sigma")
+                raise DatasetError("non-finite value or non-positive sigma", field=where)
             meas.append(Measurement(row["experiment_id"], t, row["output"], v, s))
     return Dataset(exps, tuple(meas))
 
