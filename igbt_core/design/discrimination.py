@@ -1,0 +1,320 @@
+"""Discrimination objective: the Buzzi-Ferraris criterion between rival models (see criteria.py).
+
+Each rival is a model with its fitted log10 θ̂ and the covariance of that estimate. The covariance
+is the floored inverse of ``F_existing + F_prior`` (practical.py), where ``F_prior = diag(12/w²)``
+is the information of the prior box (uniform in log10 θ, width w): a direction the data do not
+inform is as uncertain as the prior allows, not infinitely so — otherwise the linearised prediction
+covariance of a practically non-identifiable rival would swamp every difference.
+With several rivals the criterion is the smallest pairwise ``T`` (``aggregate="min"``: the design
+must separate every pair) or their sum (``"sum"``, the original multi-model form).
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from igbt_core.design.constraints import Constraints
+from igbt_core.design.criteria import expected_delta_phi, prior_information, separation
+from igbt_core.design.errors import NO_SAMPLES, NOT_FINITE, OK, DesignError
+from igbt_core.design.evaluate import (
+    Evaluation,
+    ModelRun,
+    added_initial_states,
+    feasibility,
+    point_rows,
+    run_designs,
+    simulation_times,
+)
+from igbt_core.design.result import BicOutlook, DiscriminationReport, PartMost, RivalPrediction
+from igbt_core.design.sampling import PairRows, candidate_grid, discrimination_scorer, exchange, greedy
+from igbt_core.design.space import DesignPoint, DesignSpace
+from igbt_core.estimation.noise import NoiseModel
+from igbt_core.estimation.problem import Problem
+from igbt_core.identifiability.practical import covariance, fisher_information, prediction_sd
+from igbt_core.models.spec import ModelSpec
+from igbt_core.simulate.batch import SimOptions
+from igbt_core.simulate.experiment import Experiment
+
+__all__ = ["DiscriminationObjective", "Rival", "rival"]
+
+DENSE_POINTS = 121
+
+
+@dataclass(frozen=True)
+class Rival:
+    """A rival model: its spec, fitted log10 θ̂ (p,), the estimate's covariance (p, p) (prior box
+    information included), Φ on the data so far and the number of those measurements."""
+
+    label: str
+    model: ModelSpec
+    x_log10: np.ndarray
+    covariance: np.ndarray
+    objective: float
+    n_measurements: int
+
+    @property
+    def factor(self) -> np.ndarray:
+        """``L`` (p, p) with ``L Lᵀ = covariance``."""
+        lam, V = np.linalg.eigh(self.covariance)
+        return np.asarray(V * np.sqrt(np.maximum(lam, 0.0)))
+
+    @property
+    def bic(self) -> float:
+        return float(self.objective + len(self.x_log10) * math.log(max(self.n_measurements, 1)))
+
+
+def rival(label: str, problem: Problem, x_log10: np.ndarray) -> Rival:
+    """A :class:`Rival` from its own problem (its model on the shared data) and estimate."""
+    x = np.asarray(x_log10, float)
+    out = problem.residuals_and_jacobian(x)
+    if out is None or not np.all(np.isfinite(out[1])):
+        raise DesignError(f"rival {label!r} cannot be simulated at its estimate", field="rivals")
+    r, J = out
+    lo, hi = problem.log10_bounds()
+    C = covariance(fisher_information(J) + prior_information(lo, hi))
+    return Rival(label, problem.model, x, C, float(r @ r), problem.n_measurements)
+
+
+@dataclass(frozen=True)
+class DiscriminationObjective:
+    """Tell ``rivals`` (≥ 2) apart under measurement noise ``noise``."""
+
+    rivals: tuple[Rival, ...]
+    noise: NoiseModel
+    aggregate: str = "min"
+
+    name = "discrimination"
+    criterion = "BF"
+
+    def __post_init__(self) -> None:
+        if len(self.rivals) < 2:
+            raise DesignError("discrimination needs at least two rivals", field="rivals")
+        labels = [r.label for r in self.rivals]
+        if len(set(labels)) != len(labels):
+            raise DesignError("rival labels must be unique", field="rivals")
+        if self.aggregate not in ("min", "sum"):
+            raise DesignError("must be 'min' or 'sum'", field="aggregate")
+
+    @property
+    def models(self) -> tuple[ModelSpec, ...]:
+        return tuple(r.model for r in self.rivals)
+
+    @property
+    def estimates(self) -> tuple[np.ndarray, ...]:
+        return tuple(r.x_log10 for r in self.rivals)
+
+    @property
+    def pairs(self) -> list[tuple[int, int]]:
+        return list(itertools.combinations(range(len(self.rivals)), 2))
+
+    def _runs(
+        self,
+        experiments: Sequence[Experiment],
+        times: np.ndarray,
+        template: Experiment,
+        options: SimOptions | None = None,
+    ) -> list[ModelRun]:
+        return [
+            run_designs(
+                r.model,
+                r.x_log10[None, :],
+                experiments,
+                times,
+                sensitivities=True,
+                added=added_initial_states(r.model, template),
+                options=options,
+            )
+            for r in self.rivals
+        ]
+
+    # ------------------------------------------------------------------ candidates of a generation
+    def evaluate(
+        self,
+        space: DesignSpace,
+        constraints: Constraints,
+        experiments: Sequence[Experiment],
+        totals: Mapping[str, np.ndarray],
+        *,
+        polish: int = 0,
+        options: SimOptions | None = None,
+    ) -> Evaluation:
+        """Simulate every rival on S designs, check them and choose the sampling times."""
+        times = simulation_times(space)
+        runs = self._runs(experiments, times, space.template, options)
+        status, viol = feasibility(runs, constraints, totals)
+        active = status == OK
+        S = len(experiments)
+        names = runs[0].output_names
+        sampled = [names.index(o) for o in space.sampling.outputs]
+        grid = candidate_grid(
+            times,
+            space.candidate_times,
+            sampled,
+            space.sampling.shared,
+            space.sampling.count,
+            space.sampling.min_spacing,
+        )
+        pair_rows = [
+            self._pair_rows(
+                grid.rows(runs[i].y)[0],
+                grid.rows(runs[j].y)[0],
+                grid.rows(runs[i].G)[0],
+                grid.rows(runs[j].G)[0],
+                i,
+                j,
+                names,
+                grid.out_index,
+            )
+            for i, j in self.pairs
+        ]
+        state, scores, update = discrimination_scorer(pair_rows, self.aggregate)
+        chosen, state, _, complete = greedy(grid, state, scores, update, active)
+        if polish and S == 1 and active[0]:
+            chosen, state, _ = exchange(grid, state, scores, update, chosen, max_passes=polish)
+        status[active & ~complete] = NO_SAMPLES
+        value = np.full(S, np.nan)
+        for s in np.flatnonzero(status == OK):
+            js = chosen[s][chosen[s] >= 0]
+            ti = np.repeat(grid.t_index[js], grid.out_index.shape[1])
+            oi = grid.out_index[js].ravel()
+            value[s] = self._value(
+                [run.y[0, s, ti, oi] for run in runs], [run.G[0, s, ti, oi] for run in runs], oi, names
+            )
+        status[(status == OK) & ~np.isfinite(value)] = NOT_FINITE
+        samples = tuple(grid.samples(chosen[s], names) for s in range(S))
+        return Evaluation(value, np.where(status == OK, value, np.nan), status, viol, samples)
+
+    def _pair_rows(
+        self,
+        yi: np.ndarray,
+        yj: np.ndarray,
+        Gi: np.ndarray,
+        Gj: np.ndarray,
+        i: int,
+        j: int,
+        names: Sequence[str],
+        out_index: np.ndarray,
+    ) -> PairRows:
+        """Rows (S, J, r) of the pair (i, j): differences, 2σ² at the mean prediction, U = [G_i L_i, G_j L_j]."""
+        sd = np.empty_like(yi)
+        mean = 0.5 * (yi + yj)
+        for col in range(out_index.shape[1]):
+            for o in np.unique(out_index[:, col]):
+                m = out_index[:, col] == o
+                sd[:, m, col] = self.noise.sigma(names[int(o)], mean[:, m, col])
+        U = np.concatenate([Gi @ self.rivals[i].factor, Gj @ self.rivals[j].factor], axis=-1)
+        bad = ~np.isfinite(yi - yj) | ~np.isfinite(sd) | (sd <= 0)
+        return PairRows(
+            d=np.where(bad, 0.0, yi - yj),
+            D=np.where(bad, 1.0, 2.0 * sd**2),
+            U=np.where(bad[..., None], 0.0, np.nan_to_num(U)),
+        )
+
+    def _value(self, ys: list[np.ndarray], Gs: list[np.ndarray], oi: np.ndarray, names: Sequence[str]) -> float:
+        """The aggregated Buzzi-Ferraris T over pairs on the rows (m,) given (exact, dense)."""
+        Ts = [self._pair_T(ys, Gs, oi, names, i, j) for i, j in self.pairs]
+        return float(min(Ts) if self.aggregate == "min" else sum(Ts))
+
+    def _pair_T(self, ys, Gs, oi, names, i: int, j: int) -> float:  # type: ignore[no-untyped-def]
+        var = self._noise_var(0.5 * (ys[i] + ys[j]), oi, names)
+        S_i = Gs[i] @ self.rivals[i].covariance @ Gs[i].T
+        S_j = Gs[j] @ self.rivals[j].covariance @ Gs[j].T
+        return separation(ys[i] - ys[j], var, S_i, S_j)
+
+    def _noise_var(self, y: np.ndarray, oi: np.ndarray, names: Sequence[str]) -> np.ndarray:
+        return np.array(
+            [float(self.noise.sigma(names[int(o)], np.array([v]))[0]) ** 2 for v, o in zip(y, oi, strict=True)]
+        )
+
+    # ------------------------------------------------------------------ a given design
+    def _point_rows(self, point: DesignPoint) -> tuple[list[np.ndarray], list[np.ndarray], np.ndarray, tuple] | None:
+        times = np.union1d(point.sample_times(), [point.experiment.t_end])
+        runs = self._runs([point.experiment], times, point.experiment)
+        if not all(run.ok.all() for run in runs):
+            return None
+        ti, oi = point_rows(point, times, runs[0].output_names)
+        return [run.y[0, 0, ti, oi] for run in runs], [run.G[0, 0, ti, oi] for run in runs], oi, runs[0].output_names
+
+    def evaluate_point(self, point: DesignPoint) -> float:
+        """The criterion T for a design with fixed sampling times (NaN if a rival cannot be simulated)."""
+        rows = self._point_rows(point)
+        if rows is None:
+            return math.nan
+        return self._value(*rows)
+
+    def report(self, point: DesignPoint, baseline_value: float) -> DiscriminationReport:
+        """Separation per pair, where the rivals part most, the ΔBIC outlook and dense predictions with bands."""
+        rows = self._point_rows(point)
+        if rows is None:
+            raise DesignError("a rival cannot be simulated on the design", field="design")
+        ys, Gs, oi, names = rows
+        pairs = tuple(
+            (self.rivals[i].label, self.rivals[j].label, math.sqrt(max(self._pair_T(ys, Gs, oi, names, i, j), 0.0)))
+            for i, j in self.pairs
+        )
+        predictions, dense = self._predictions(point)
+        part = tuple(self._part_most(dense, i, j) for i, j in self.pairs)
+        outlook = tuple(b for i, j in self.pairs for b in self._outlook(ys, Gs, oi, names, i, j))
+        value = self._value(ys, Gs, oi, names)
+        return DiscriminationReport(
+            rivals=tuple(r.label for r in self.rivals),
+            separation_sigma=math.sqrt(max(value, 0.0)),
+            baseline_separation_sigma=(
+                math.sqrt(max(baseline_value, 0.0)) if math.isfinite(baseline_value) else math.nan
+            ),
+            pairs=pairs,
+            part_most=part,
+            expected_delta_bic=outlook,
+            predictions=predictions,
+        )
+
+    def _predictions(self, point: DesignPoint) -> tuple[tuple[RivalPrediction, ...], list[ModelRun]]:
+        e = point.experiment
+        times = np.union1d(np.linspace(e.t0, e.t_end, DENSE_POINTS)[1:], point.sample_times())
+        runs = self._runs([e], times, e)
+        out = []
+        for r, run in zip(self.rivals, runs, strict=True):
+            sd = prediction_sd(run.G[0, 0], r.covariance)  # (T, ny)
+            mean = {o: run.y[0, 0, :, k] for k, o in enumerate(run.output_names) if o in self.noise.outputs}
+            out.append(RivalPrediction(r.label, times, mean, {o: sd[:, run.output_names.index(o)] for o in mean}))
+        return tuple(out), runs
+
+    def _part_most(self, runs: list[ModelRun], i: int, j: int) -> PartMost:
+        best = PartMost((self.rivals[i].label, self.rivals[j].label), "", math.nan, 0.0)
+        for k, o in enumerate(runs[i].output_names):
+            if o not in self.noise.outputs:
+                continue
+            yi, yj = runs[i].y[0, 0, :, k], runs[j].y[0, 0, :, k]
+            si = prediction_sd(runs[i].G[0, 0, :, k], self.rivals[i].covariance)
+            sj = prediction_sd(runs[j].G[0, 0, :, k], self.rivals[j].covariance)
+            sig = self.noise.sigma(o, 0.5 * (yi + yj))
+            z = np.abs(yi - yj) / np.sqrt(2 * sig**2 + si**2 + sj**2)
+            if np.all(~np.isfinite(z)):
+                continue
+            t = int(np.nanargmax(z))
+            if z[t] > best.sigma:
+                noise_only = abs(yi[t] - yj[t]) / sig[t]
+                best = PartMost(best.rivals, o, float(runs[i].times[t]), float(z[t]), float(noise_only))
+        return best
+
+    def _outlook(self, ys, Gs, oi, names, i: int, j: int) -> list[BicOutlook]:  # type: ignore[no-untyped-def]
+        """ΔBIC(rival − true) now and expected after the design, for each rival taken as the true one."""
+        var = self._noise_var(0.5 * (ys[i] + ys[j]), oi, names)
+        S_i = Gs[i] @ self.rivals[i].covariance @ Gs[i].T
+        S_j = Gs[j] @ self.rivals[j].covariance @ Gs[j].T
+        gain = expected_delta_phi(ys[i] - ys[j], var, S_i, S_j)
+        out = []
+        m_new = len(oi)
+        for t, r in ((i, j), (j, i)):
+            true, riv = self.rivals[t], self.rivals[r]
+            m = true.n_measurements
+            dp = len(riv.x_log10) - len(true.x_log10)
+            now = riv.bic - true.bic
+            penalty = dp * (math.log(m + m_new) - math.log(max(m, 1)))
+            out.append(BicOutlook(true.label, riv.label, now, now + gain + penalty))
+        return out
