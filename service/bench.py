@@ -193,10 +193,10 @@ def bench_service(
         for t, eid, i in points[: k + 1]:
             meas += [Measurement(eid, t, o, float(data[eid][o][i])) for o in cs.OUTPUTS]
         t0 = time.perf_counter()
-        body, _ = reidentify(cfg, exps, meas, None)
+        estimate, _ = reidentify(cfg, exps, meas, None)
         cold.append(time.perf_counter() - t0)
-        if body.get("objective") is not None and warm_phi[k] is not None:
-            gaps.append((warm_phi[k] - body["objective"]) / body["objective"])
+        if estimate.objective is not None and warm_phi[k] is not None:
+            gaps.append((warm_phi[k] - estimate.objective) / estimate.objective)
     warm_med = float(np.median(warm[2:]))  # the first updates include the first screening
     cold_med = float(np.median(cold))
     return {

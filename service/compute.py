@@ -215,21 +215,19 @@ def run_reidentify(config_json: Mapping[str, Any], spec_json: Mapping[str, Any],
                    state: bytes | None) -> tuple[dict[str, Any], bytes]:
     """One re-identification: ``reidentify(config, experiments, measurements, state)``.
 
-    ``measurements`` are ``(experiment_id, t, output, value, sigma)`` tuples. Returns the JSON-safe
-    estimate body and the new ``OnlineState`` bytes. An unreadable previous state is dropped.
+    ``measurements`` are ``(experiment_id, t, output, value, sigma)`` tuples. Returns the estimate's
+    JSON body (``service.estimates.estimate_body``, stored as it is) and the new ``OnlineState``
+    bytes. A stored state that cannot be read is rebuilt: screening starts afresh and the
+    estimate's ``state_rebuilt`` says why.
     """
+    from .estimates import estimate_body
+
     online, config = _config(config_json, spec_json)
     exps = [_experiment(e) for e in experiments]
     meas = [online.Measurement(experiment_id=m[0], t=float(m[1]), output=m[2], value=float(m[3]),
                                sigma=None if m[4] is None else float(m[4])) for m in measurements]
-    prev = None
-    if state:
-        try:
-            prev = online.OnlineState.from_bytes(state)
-        except Exception:  # incompatible cache: start screening afresh
-            prev = None
-    body, new_state = online.reidentify(config, exps, meas, prev)
-    return jsonable(body), new_state.to_bytes()
+    estimate, new_state = online.reidentify(config, exps, meas, online.OnlineState.load(state))
+    return estimate_body(estimate), new_state.to_bytes()
 
 
 def run_diagnose(config_json: Mapping[str, Any], spec_json: Mapping[str, Any],
@@ -262,10 +260,13 @@ def run_diagnose(config_json: Mapping[str, Any], spec_json: Mapping[str, Any],
 
 def run_predict(config_json: Mapping[str, Any], spec_json: Mapping[str, Any], estimate: Mapping[str, Any],
                 experiment: Mapping[str, Any], t_grid: Sequence[float] | None) -> dict[str, Any]:
-    """Predicted trajectories with bands for one (hypothetical) experiment."""
+    """Predicted trajectories with bands for one (hypothetical) experiment at a stored estimate's
+    parameter values and covariance (``service.estimates.trajectory_json``)."""
+    from .estimates import prediction_inputs, trajectory_json
+
     online, config = _config(config_json, spec_json)
-    out = online.predict(config, dict(estimate), _experiment(experiment), t_grid)
-    return dict(jsonable(out))
+    values, cov = prediction_inputs(estimate, config.model.parameter_names)
+    return trajectory_json(online.predict(config, values, cov, _experiment(experiment), t_grid))
 
 
 # ------------------------------------------------------------------------------------- executor

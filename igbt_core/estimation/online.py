@@ -1,10 +1,17 @@
 """Online re-identification: re-rank cached screening samples, re-tighten, warm-started refit.
 
 One call of :func:`reidentify` turns the current experiments and measurements (plus the
-:class:`OnlineState` kept from the previous call) into an estimate: parameters with 95 %
-confidence intervals from the Fisher information, prior and tightened bounds, the outputs that
-identify each parameter, Φ, NRMSE per experiment and output, evaluation counts, timings and
-predicted trajectories with bands on a dense grid.
+:class:`~igbt_core.estimation.state.OnlineState` kept from the previous call) into an
+:class:`~igbt_core.estimation.estimate.Estimate`: parameters with 95 % confidence intervals from
+the Fisher information, prior and tightened bounds, the outputs that identify each parameter, Φ,
+NRMSE per experiment and output, evaluation counts, timings and predicted trajectories with bands
+on a dense grid. The stages, each its own function:
+
+1. :func:`update_screening` — simulate only what is new or changed, re-rank every cached sample;
+2. :func:`tighten_box` — identifiability-guided tightening (eq 10) around the elites;
+3. :func:`choose_starts` — the previous estimate, the best cached sample, LHS starts;
+4. :func:`refine` — the warm start, plus exploration starts when they may matter (:func:`_explore`);
+5. :func:`summarise` — covariance, parameter estimates, bands and NRMSE (``summary``).
 
 What is reused between calls: the screening samples and their trajectories on each experiment's
 dense grid (new measurements are ranked by reading them off — no new simulation; only an
@@ -15,85 +22,98 @@ matrix and the previous estimate (the first start of the warm multi-start).
 from __future__ import annotations
 
 import math
-import pickle
 import time
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
+from igbt_core.errors import IgbtError
 from igbt_core.estimation.config import StudyConfig
-from igbt_core.estimation.metrics import nrmse
+from igbt_core.estimation.estimate import (
+    Estimate,
+    EstimateStatus,
+    EvaluationCounts,
+    ExplorationDecision,
+    MIdBlock,
+    ParameterEstimate,
+    StateRebuilt,
+    Trajectory,
+)
 from igbt_core.estimation.problem import Measurement, Problem
-from igbt_core.estimation.refinement import Tracker, lhs_starts, local_refine
-from igbt_core.estimation.screening import ScreeningCache, tighten
+from igbt_core.estimation.refinement import LocalRun, Tracker, lhs_starts, local_refine
+from igbt_core.estimation.sampling import latin_hypercube_log10
+from igbt_core.estimation.screening import Ranking, ScreeningCache, tighten
+from igbt_core.estimation.state import OnlineState
+from igbt_core.estimation.summary import (
+    GRID_POINTS,
+    bands,
+    dense_grid,
+    nrmse_sum,
+    nrmse_table,
+    parameter_estimates,
+    prior_only_estimates,
+    uncertainty,
+)
 from igbt_core.estimation.tightening import TightenedBox
 from igbt_core.identifiability import structural_identifiability
 from igbt_core.models.builtin import TABLE3_M_ID
-from igbt_core.simulate.batch import compile_model, prepare, simulate
+from igbt_core.models.spec import ModelSpec
+from igbt_core.simulate.batch import compile_model
 from igbt_core.simulate.experiment import Experiment
 from igbt_core.simulate.initial_states import extend_experiments
 
 __all__ = [
-    "StudyConfig",
+    "GRID_POINTS",
+    "Estimate",
     "Measurement",
     "OnlineState",
-    "reidentify",
-    "predict",
-    "uncertainty",
+    "PredictionInputError",
+    "StudyConfig",
+    "choose_starts",
     "dense_grid",
+    "predict",
+    "refine",
+    "reidentify",
+    "summarise",
+    "tighten_box",
+    "uncertainty",
+    "update_screening",
 ]
-
-GRID_POINTS = 121  # dense grid per experiment (screening cache and predicted trajectories)
-_Z95 = 1.959963984540054
-
-
-@dataclass
-class OnlineState:
-    """What is kept between re-identifications (persisted by the service)."""
-
-    model_key: str
-    cache: ScreeningCache | None = None
-    m_id: np.ndarray | None = None
-    m_id_assumption: str = ""
-    previous_x: np.ndarray | None = None  # log10 θ̂ of the last estimate
-    updates: int = 0
-    meta: dict[str, Any] = field(default_factory=dict)
-
-    def to_bytes(self) -> bytes:
-        payload = {
-            "version": 1,
-            "model_key": self.model_key,
-            "cache": self.cache.to_bytes() if self.cache is not None else None,
-            "m_id": self.m_id,
-            "m_id_assumption": self.m_id_assumption,
-            "previous_x": self.previous_x,
-            "updates": self.updates,
-            "meta": self.meta,
-        }
-        return pickle.dumps(payload, protocol=pickle.HIGHEST_PROTOCOL)
-
-    @classmethod
-    def from_bytes(cls, data: bytes) -> OnlineState:
-        # written only by our own store (never client input)
-        payload = pickle.loads(data)  # noqa: S301
-        if payload.get("version") != 1:
-            raise ValueError("unsupported online state version")
-        return cls(
-            model_key=payload["model_key"],
-            cache=ScreeningCache.from_bytes(payload["cache"]) if payload["cache"] is not None else None,
-            m_id=payload["m_id"],
-            m_id_assumption=payload["m_id_assumption"],
-            previous_x=payload["previous_x"],
-            updates=payload["updates"],
-            meta=payload["meta"],
-        )
-
 
 WARMUP_UPDATES = 5  # the first updates always explore: few data, the basin may still change
 
 
+class PredictionInputError(IgbtError):
+    """:func:`predict` got unusable parameter values or covariance; ``field`` names which
+    (``parameters.K_SX``, ``covariance_log10``)."""
+
+    def __init__(self, message: str, *, field: str) -> None:
+        super().__init__(message, field=field)
+
+
+@dataclass(frozen=True)
+class StartPlan:
+    """Stage 3: the refinement box ``[lo, hi]`` (log10, p) and the starts (log10, warm one first)."""
+
+    lo: np.ndarray
+    hi: np.ndarray
+    starts: list[np.ndarray]
+    warm: bool  # starts[0] is the previous estimate
+
+
+@dataclass(frozen=True)
+class Refined:
+    """Stage 4: every local run, the best one, the evaluations spent and the exploration decision."""
+
+    runs: list[LocalRun]
+    best: LocalRun
+    n_eval: int
+    exploration: ExplorationDecision
+
+
+# ------------------------------------------------------------------------------------ helpers
 def _explore(
     config: StudyConfig, state: OnlineState, warm_run: Any, n_measurements: int, new_sims: int
 ) -> tuple[bool, str]:
@@ -123,12 +143,6 @@ def _explore(
     return False, f"Φ rose by {rise:.3g} for {m} new residuals (≤ {limit:.3g}): consistent with the estimate"
 
 
-def dense_grid(experiment: Experiment, points: int = GRID_POINTS) -> np.ndarray:
-    """Prediction/screening grid on [t0, t_end] (plus planned output times)."""
-    grid = np.linspace(experiment.t0, experiment.t_end, points)
-    return np.union1d(grid, np.asarray(experiment.t_out, dtype=float))
-
-
 def _m_id(config: StudyConfig) -> tuple[np.ndarray, str]:
     if isinstance(config.m_id, str):
         if config.m_id == "table3":
@@ -138,170 +152,96 @@ def _m_id(config: StudyConfig) -> tuple[np.ndarray, str]:
     return np.asarray(config.m_id, dtype=np.int8), "supplied by the user"
 
 
-def uncertainty(problem: Problem, x: np.ndarray) -> tuple[np.ndarray | None, np.ndarray | None]:
-    """Covariance of log10 θ̂ from the Fisher information JᵀJ (σ known) and the Jacobian."""
-    out = problem.residuals_and_jacobian(x)
-    if out is None:
-        return None, None
-    _, J = out
-    fim = J.T @ J
-    cov = np.linalg.pinv(fim, rcond=1e-12, hermitian=True)
-    return cov, J
+def _usable_state(state: OnlineState | None, model_key: str) -> tuple[OnlineState, StateRebuilt | None]:
+    """The state to continue from, or a fresh one — with the reason when a kept state is dropped."""
+    if state is None:
+        return OnlineState(model_key=model_key), None
+    if state.rebuild_reason is not None:
+        return OnlineState(model_key=model_key), StateRebuilt(state.rebuild_reason)
+    if state.model_key != model_key:
+        reason = f"the stored online state belongs to another model (key {state.model_key}, now {model_key})"
+        return OnlineState(model_key=model_key), StateRebuilt(reason)
+    return state, None
 
 
-def _bands(
-    compiled: Any,
-    x: np.ndarray,
-    cov: np.ndarray | None,
-    experiments: Sequence[Experiment],
-    constants: Mapping[str, float],
-) -> dict[str, dict[str, list[float | None]]]:
-    """Predicted outputs on dense grids with 95 % confidence bands (delta method in log10 θ)."""
-    grids = [dense_grid(e) for e in experiments]
-    exps = [e.with_t_out(g.tolist()) for e, g in zip(experiments, grids, strict=True)]
-    res = simulate(compiled, 10.0**x, prepare(compiled, exps, constants), sensitivities=cov is not None)
-    out: dict[str, dict[str, list[float | None]]] = {}
-    G = res.dy_log10()[0] if cov is not None else None
-    for e, exp in enumerate(exps):
-        n = int(res.nout[e])
-        traj: dict[str, list[float | None]] = {"t": [float(t) for t in grids[e]]}
-        for j, name in enumerate(res.output_names):
-            y = res.y[0, e, :n, j]
-            if G is not None and cov is not None:
-                g = G[e, :n, j, :]
-                sd = np.sqrt(np.maximum(np.einsum("ti,ij,tj->t", g, cov, g), 0.0))
-            else:
-                sd = np.full(n, np.nan)
-            traj[name] = _finite_list(y)
-            traj[name + "_lo"] = _finite_list(y - _Z95 * sd)
-            traj[name + "_hi"] = _finite_list(y + _Z95 * sd)
-        out[exp.id] = traj
-    return out
-
-
-def _finite_list(a: np.ndarray) -> list[float | None]:
-    return [float(v) if math.isfinite(v) else None for v in np.asarray(a, dtype=float)]
-
-
-def _nrmse(
-    compiled: Any,
-    x: np.ndarray,
-    experiments: Sequence[Experiment],
-    measurements: Sequence[Measurement],
-    constants: Mapping[str, float],
-) -> dict[str, dict[str, float | None]]:
-    """NRMSE (eq 23) per experiment and output on the measured points."""
-    by: dict[str, list[Measurement]] = {}
-    for m in measurements:
-        by.setdefault(m.experiment_id, []).append(m)
-    exps = [e.with_t_out(sorted({m.t for m in by[e.id]})) for e in experiments if e.id in by]
-    if not exps:
-        return {}
-    res = simulate(compiled, 10.0**x, prepare(compiled, exps, constants))
-    table: dict[str, dict[str, float | None]] = {}
-    for e, exp in enumerate(exps):
-        times = list(exp.t_out)
-        table[exp.id] = {}
-        for j, name in enumerate(res.output_names):
-            ms = [m for m in by[exp.id] if m.output == name]
-            if not ms:
-                continue
-            idx = [times.index(m.t) for m in ms]
-            v = nrmse(res.y[0, e, idx, j], np.array([m.value for m in ms]))
-            table[exp.id][name] = float(v) if math.isfinite(v) else None
-    return table
-
-
-def reidentify(
-    config: StudyConfig,
-    experiments: Sequence[Experiment],
-    measurements: Sequence[Measurement],
-    state: OnlineState | None,
-) -> tuple[dict[str, Any], OnlineState]:
-    """One online update: returns the estimate body (JSON-able) and the new state."""
-    t_start = time.perf_counter()
-    timings: dict[str, float] = {}
-    spec = config.model
-    experiments = extend_experiments(spec, experiments)  # initial values of states added by effects
-    compiled = compile_model(spec)
-    compiled.prefetch_sensitivities()
-    if state is None or state.model_key != compiled.key:
-        state = OnlineState(model_key=compiled.key)
+def _m_id_block(state: OnlineState, spec: ModelSpec) -> MIdBlock | None:
     if state.m_id is None:
-        t0 = time.perf_counter()
-        state.m_id, state.m_id_assumption = _m_id(config)
-        timings["identifiability_s"] = time.perf_counter() - t0
-    fit_ids = {e.id for e in experiments if e.role == "fit"}
-    fit_meas = [m for m in measurements if m.experiment_id in fit_ids]
-    rng = np.random.default_rng([config.seed, state.updates])
-    prior_lo, prior_hi = np.array(spec.lower_bounds), np.array(spec.upper_bounds)
-    if not fit_meas:
-        body: dict[str, Any] = {
-            "status": "insufficient_data",
-            "message": "no measurements on any fit experiment yet",
-            "parameters": {
-                n: {
-                    "value": None,
-                    "ci95": None,
-                    "prior_bounds": [float(lo), float(hi)],
-                    "tightened_bounds": None,
-                    "identifiable_from": [],
-                }
-                for n, lo, hi in zip(spec.parameter_names, prior_lo, prior_hi, strict=True)
-            },
-            "objective": None,
-            "nrmse_total": None,
-            "nrmse": {},
-            "trajectories": {},
-            "n_eval": {"screening": 0, "refinement": 0},
-            "timings": timings,
-            "seed": config.seed,
-        }
-        return body, state
+        return None
+    return MIdBlock(
+        matrix=np.asarray(state.m_id),
+        outputs=tuple(spec.output_names),
+        parameters=tuple(spec.parameter_names),
+        assumption=state.m_id_assumption,
+    )
 
-    problem = Problem(spec, [e for e in experiments if e.id in fit_ids], fit_meas, config.noise)
 
-    # ---- Stage 1: screening cache (simulate only what is new or changed), re-rank, IG tightening
-    t0 = time.perf_counter()
-    new_sims = 0
+# ------------------------------------------------------------------------------------- stages
+def update_screening(
+    state: OnlineState,
+    compiled: Any,
+    problem: Problem,
+    experiments: Sequence[Experiment],
+    config: StudyConfig,
+    *,
+    distributed: Any = None,
+) -> tuple[Ranking, int]:
+    """Stage 1: the screening cache (LHS of ``n_sim`` samples in the prior box, seeded with the
+    study's seed, on first use), each fit experiment simulated on its dense grid only if new or
+    changed, and every sample re-ranked on the current data. Returns the ranking and how many
+    experiments were (re-)simulated per sample."""
+    spec = config.model
     if state.cache is None:
-        from igbt_core.estimation.sampling import latin_hypercube_log10
-
-        samples = latin_hypercube_log10(config.n_sim, prior_lo, prior_hi, np.random.default_rng(config.seed))
+        lo, hi = np.array(spec.lower_bounds), np.array(spec.upper_bounds)
+        samples = latin_hypercube_log10(config.n_sim, lo, hi, np.random.default_rng(config.seed))
         state.cache = ScreeningCache(model_key=compiled.key, samples=samples, seed=config.seed)
     before = state.cache.simulations
+    extra = {"distributed": distributed} if distributed is not None else {}  # only when there is one
     for exp in problem.fit_experiments:
         original = next(e for e in experiments if e.id == exp.id)
         state.cache.update_experiment(
-            compiled, original.with_t_out(dense_grid(original).tolist()), constants=dict(spec.constants), spec=spec
+            compiled,
+            original.with_t_out(dense_grid(original).tolist()),
+            constants=dict(spec.constants),
+            spec=spec,
+            **extra,
         )
     new_sims = (state.cache.simulations - before) // max(state.cache.n, 1)
-    ranking = state.cache.rank(problem)
-    timings["screening_s"] = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    n_best = min(config.n_best, max(int(ranking.feasible.sum()), 1))
-    box: TightenedBox = tighten(
+    return state.cache.rank(problem), int(new_sims)
+
+
+def tighten_box(state: OnlineState, ranking: Ranking, config: StudyConfig) -> TightenedBox:
+    """Stage 2: identifiability-guided tightening (eq 10) around each output's ``n_best`` elites."""
+    spec = config.model
+    assert state.cache is not None and state.m_id is not None
+    return tighten(
         state.cache.samples,
         ranking,
         mode="ig",
-        n_best=n_best,
+        n_best=min(config.n_best, max(int(ranking.feasible.sum()), 1)),
         m_id=state.m_id,
-        prior_lower=prior_lo,
-        prior_upper=prior_hi,
+        prior_lower=np.array(spec.lower_bounds),
+        prior_upper=np.array(spec.upper_bounds),
         output_names=spec.output_names,
         min_log10_width=0.05,
     )
-    timings["tightening_s"] = time.perf_counter() - t0
 
-    # ---- Stage 2: warm-started multi-start in the tightened box (widened to hold the last estimate)
-    t0 = time.perf_counter()
+
+def choose_starts(
+    config: StudyConfig, state: OnlineState, box: TightenedBox, ranking: Ranking, rng: np.random.Generator
+) -> StartPlan:
+    """Stage 3: the tightened box (widened to hold the last estimate) and the starts — the previous
+    estimate, the best cached sample, then LHS starts drawn with ``rng`` (cold: the full
+    multi-start of ``n_ref``; warm: one fresh exploration start)."""
+    spec = config.model
+    prior_lo, prior_hi = np.array(spec.lower_bounds), np.array(spec.upper_bounds)
     lo, hi = np.log10(box.lower), np.log10(box.upper)
-    starts = []
+    starts: list[np.ndarray] = []
     if state.previous_x is not None and state.previous_x.shape == lo.shape:
         prev = np.clip(state.previous_x, np.log10(prior_lo), np.log10(prior_hi))
         lo, hi = np.minimum(lo, prev), np.maximum(hi, prev)
         starts.append(prev)
     if ranking.feasible.any():
+        assert state.cache is not None
         starts.append(np.log10(state.cache.samples[int(np.argmin(ranking.phi))]))
     if state.previous_x is None:
         n_lhs = max(config.n_ref - len(starts), 1 if not starts else 0)  # cold: the full multi-start
@@ -309,13 +249,19 @@ def reidentify(
         n_lhs = 1 if config.n_ref > len(starts) else 0  # warm: one fresh exploration start per update
     if n_lhs:
         starts.extend(lhs_starts(n_lhs, lo, hi, rng))
+    return StartPlan(lo=lo, hi=hi, starts=starts[: max(config.n_ref, 1)], warm=state.previous_x is not None)
+
+
+def refine(config: StudyConfig, state: OnlineState, problem: Problem, plan: StartPlan, new_sims: int) -> Refined:
+    """Stage 4: local least-squares runs in ``plan``'s box; records the fit in ``state.meta``.
+
+    Warm: the previous estimate converges in a few iterations; the exploration starts (best cached
+    sample, LHS in the new box) get a fifth of the budget each — one that finds a lower Φ becomes
+    the next warm start — and run only when they are likely to matter (:func:`_explore`). Cold:
+    every start with the full budget."""
     tracker = Tracker()
-    warm = state.previous_x is not None
-    starts = starts[: max(config.n_ref, 1)]
-    if warm:
-        # the warm start converges in a few iterations; the exploration starts (best cached sample,
-        # LHS in the new box) get a fifth of the budget each — one that finds a lower Φ becomes the
-        # next warm start — and run only when they are likely to matter (see _explore)
+    lo, hi, starts = plan.lo, plan.hi, plan.starts
+    if plan.warm:
         runs = [local_refine(problem, starts[0], lo, hi, tracker, max_nfev=config.max_nfev)]
         explored, reason = _explore(config, state, runs[0], problem.n_measurements, new_sims)
         if explored:
@@ -326,103 +272,174 @@ def reidentify(
         explored, reason = True, "cold start: the full multi-start"
     best = min(runs, key=lambda r: r.phi)
     state.meta["last_fit"] = {"objective": float(best.phi), "n_measurements": int(problem.n_measurements)}
-    x = best.x
-    timings["refinement_s"] = time.perf_counter() - t0
+    return Refined(runs=runs, best=best, n_eval=int(tracker.n_eval), exploration=ExplorationDecision(explored, reason))
 
-    # ---- uncertainty, trajectories, metrics
+
+@dataclass(frozen=True, eq=False)
+class Summary:
+    """Stage 5: what the fit says — parameters, covariance, trajectories with bands, NRMSE."""
+
+    parameters: dict[str, ParameterEstimate]
+    covariance_log10: np.ndarray | None
+    trajectories: dict[str, Trajectory]
+    nrmse: dict[str, dict[str, float]]
+
+
+def summarise(
+    config: StudyConfig,
+    compiled: Any,
+    problem: Problem,
+    fit: Refined,
+    box: TightenedBox,
+    experiments: Sequence[Experiment],
+    measurements: Sequence[Measurement],
+) -> Summary:
+    """Stage 5: covariance of log10 θ̂ (Fisher information, ``summary.uncertainty``), per-parameter
+    estimates with 95 % intervals, bands on every experiment's dense grid and NRMSE (eq 23)."""
+    spec = config.model
+    x = fit.best.x
+    cov, _ = uncertainty(problem, x) if math.isfinite(fit.best.phi) else (None, None)
+    trajectories = bands(compiled, x, cov, experiments, spec.constants)
+    table = nrmse_table(compiled, x, experiments, measurements, spec.constants)
+    params = parameter_estimates(
+        spec.parameter_names, x, cov, np.array(spec.lower_bounds), np.array(spec.upper_bounds), box
+    )
+    return Summary(parameters=params, covariance_log10=cov, trajectories=trajectories, nrmse=table)
+
+
+def _no_data(
+    config: StudyConfig, state: OnlineState, timings: dict[str, float], rebuilt: StateRebuilt | None
+) -> Estimate:
+    spec = config.model
+    return Estimate(
+        status=EstimateStatus.INSUFFICIENT_DATA,
+        message="no measurements on any fit experiment yet",
+        parameters=prior_only_estimates(spec.parameter_names, np.array(spec.lower_bounds), np.array(spec.upper_bounds)),
+        objective=None,
+        n_measurements=0,
+        degrees_of_freedom=None,
+        nrmse_total=None,
+        nrmse={},
+        trajectories={},
+        covariance_log10=None,
+        m_id=_m_id_block(state, spec),
+        n_eval=EvaluationCounts(screening_cached_samples=state.cache.n if state.cache is not None else 0),
+        starts=0,
+        exploration=None,
+        timings=timings,
+        seed=config.seed,
+        screening_interpolated=None,
+        state_rebuilt=rebuilt,
+    )
+
+
+# ----------------------------------------------------------------------------------- the update
+def reidentify(
+    config: StudyConfig,
+    experiments: Sequence[Experiment],
+    measurements: Sequence[Measurement],
+    state: OnlineState | None,
+    *,
+    distributed: Any = None,
+) -> tuple[Estimate, OnlineState]:
+    """One online update: the estimate and the state to keep (``state`` is updated in place when
+    it is usable). ``distributed``: a ``distributed.Client`` to screen on, or ``None``."""
+    t_start = time.perf_counter()
+    timings: dict[str, float] = {}
+    spec = config.model
+    experiments = extend_experiments(spec, experiments)  # initial values of states added by effects
+    compiled = compile_model(spec)
+    compiled.prefetch_sensitivities()
+    state, rebuilt = _usable_state(state, compiled.key)
+    if state.m_id is None:
+        t0 = time.perf_counter()
+        state.m_id, state.m_id_assumption = _m_id(config)
+        timings["identifiability_s"] = time.perf_counter() - t0
+    fit_ids = {e.id for e in experiments if e.role == "fit"}
+    fit_meas = [m for m in measurements if m.experiment_id in fit_ids]
+    rng = np.random.default_rng([config.seed, state.updates])
+    if not fit_meas:
+        timings["total_s"] = time.perf_counter() - t_start
+        return _no_data(config, state, timings, rebuilt), state
+    problem = Problem(spec, [e for e in experiments if e.id in fit_ids], fit_meas, config.noise)
+
     t0 = time.perf_counter()
-    cov, _ = uncertainty(problem, x) if math.isfinite(best.phi) else (None, None)
-    trajectories = _bands(compiled, x, cov, experiments, spec.constants)
-    table = _nrmse(compiled, x, experiments, measurements, spec.constants)
+    ranking, new_sims = update_screening(state, compiled, problem, experiments, config, distributed=distributed)
+    timings["screening_s"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    box = tighten_box(state, ranking, config)
+    timings["tightening_s"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    fit = refine(config, state, problem, choose_starts(config, state, box, ranking, rng), new_sims)
+    timings["refinement_s"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    summary = summarise(config, compiled, problem, fit, box, experiments, measurements)
     timings["uncertainty_s"] = time.perf_counter() - t0
-    total = sum(v for row in table.values() for v in row.values() if v is not None)
 
-    params: dict[str, Any] = {}
-    for j, name in enumerate(spec.parameter_names):
-        ci, clipped, sd = None, False, None
-        if cov is not None and cov[j, j] >= 0:
-            sd = math.sqrt(cov[j, j])
-            lo_ci, hi_ci = x[j] - _Z95 * sd, x[j] + _Z95 * sd
-            # beyond the prior box the linearisation says nothing useful: report the prior edge
-            clipped = bool(lo_ci < math.log10(prior_lo[j]) or hi_ci > math.log10(prior_hi[j]))
-            lo_ci = max(lo_ci, math.log10(prior_lo[j]))
-            hi_ci = min(hi_ci, math.log10(prior_hi[j]))
-            ci = [float(10**lo_ci), float(10**hi_ci)]
-        params[name] = {
-            "value": float(10 ** x[j]),
-            "ci95": ci,
-            "ci95_clipped_to_prior": clipped,
-            "practically_identifiable": bool(sd is not None and sd < 0.2),  # 95 % CI within a factor ≈ 2.5
-            "log10_sd": sd,
-            "prior_bounds": [float(prior_lo[j]), float(prior_hi[j])],
-            "tightened_bounds": [float(box.lower[j]), float(box.upper[j])],
-            "identifiable_from": [str(c) for c in box.contributors[j]],
-        }
-    state.previous_x = np.asarray(x)
+    state.previous_x = np.asarray(fit.best.x)
     state.updates += 1
     timings["total_s"] = time.perf_counter() - t_start
-    n_data = len(fit_meas)
-    body = {
-        "status": "ok" if n_data >= len(spec.parameter_names) else "insufficient_data",
-        "parameters": params,
-        "objective": float(best.phi),
-        "n_measurements": n_data,
-        "degrees_of_freedom": n_data - len(spec.parameter_names),
-        "nrmse_total": float(total),
-        "nrmse": table,
-        "trajectories": trajectories,
-        "covariance_log10": cov.tolist() if cov is not None else None,
-        "m_id": {
-            "matrix": state.m_id.tolist(),
-            "outputs": list(spec.output_names),
-            "parameters": list(spec.parameter_names),
-            "assumption": state.m_id_assumption,
-        },
-        "n_eval": {
-            "screening_new_simulations": int(new_sims),
-            "screening_cached_samples": int(state.cache.n),
-            "refinement": int(tracker.n_eval),
-            "state_simulations": int(problem.counter.state_sims),
-            "sensitivity_simulations": int(problem.counter.sensitivity_sims),
-        },
-        "starts": len(runs),
-        "exploration": {"ran": bool(explored), "reason": reason},
-        "timings": timings,
-        "seed": config.seed,
-        "screening_interpolated": bool(ranking.interpolated),
-    }
-    return body, state
+    assert state.cache is not None
+    n_data, n_par = len(fit_meas), len(spec.parameter_names)
+    estimate = Estimate(
+        status=EstimateStatus.OK if n_data >= n_par else EstimateStatus.INSUFFICIENT_DATA,
+        parameters=summary.parameters,
+        objective=float(fit.best.phi),
+        n_measurements=n_data,
+        degrees_of_freedom=n_data - n_par,
+        nrmse_total=nrmse_sum(summary.nrmse),
+        nrmse=summary.nrmse,
+        trajectories=summary.trajectories,
+        covariance_log10=summary.covariance_log10,
+        m_id=_m_id_block(state, spec),
+        n_eval=EvaluationCounts(
+            screening_new_simulations=new_sims,
+            screening_cached_samples=int(state.cache.n),
+            refinement=fit.n_eval,
+            state_simulations=int(problem.counter.state_sims),
+            sensitivity_simulations=int(problem.counter.sensitivity_sims),
+        ),
+        starts=len(fit.runs),
+        exploration=fit.exploration,
+        timings=timings,
+        seed=config.seed,
+        screening_interpolated=bool(ranking.interpolated),
+        state_rebuilt=rebuilt,
+    )
+    return estimate, state
+
+
+# ------------------------------------------------------------------------------------ predict
+def _log10_vector(spec: ModelSpec, parameters: Mapping[str, float | None]) -> np.ndarray:
+    values = []
+    for name in spec.parameter_names:
+        v = parameters.get(name)
+        if not isinstance(v, int | float) or isinstance(v, bool) or not math.isfinite(v) or v <= 0:
+            raise PredictionInputError(
+                "no usable (finite, positive) value for this parameter", field=f"parameters.{name}"
+            )
+        values.append(float(v))
+    return np.log10(np.array(values, dtype=float))
 
 
 def predict(
-    config: StudyConfig, estimate: Mapping[str, Any], experiment: Experiment, t_grid: Sequence[float] | None = None
-) -> dict[str, list[float | None]]:
-    """Predicted trajectories with 95 % bands for one (hypothetical) experiment at the estimate."""
+    config: StudyConfig,
+    parameters: Mapping[str, float | None],
+    covariance_log10: np.ndarray | None,
+    experiment: Experiment,
+    t_grid: Sequence[float] | None = None,
+) -> Trajectory:
+    """Predicted outputs with 95 % bands for one (hypothetical) experiment at θ = ``parameters``
+    (``{name: value}``, linear units, every model parameter) with the covariance (p, p) of
+    log10 θ̂ (``None``: no bands), on ``t_grid`` (default: the experiment's dense grid)."""
     spec = config.model
     compiled = compile_model(spec)
-    params = estimate.get("parameters") or {}
-    values = [params.get(n, {}).get("value") for n in spec.parameter_names]
-    if any(v is None for v in values):
-        raise ValueError("estimate: no parameter values yet")
-    x = np.log10(np.array(values, dtype=float))
-    cov_raw = estimate.get("covariance_log10")
-    cov = np.asarray(cov_raw, dtype=float) if cov_raw is not None else None
+    x = _log10_vector(spec, parameters)
+    cov = None if covariance_log10 is None else np.asarray(covariance_log10, dtype=float)
+    if cov is not None and cov.shape != (x.size, x.size):
+        raise PredictionInputError(f"must be {x.size}×{x.size} (parameters × parameters)", field="covariance_log10")
     experiment = extend_experiments(spec, [experiment])[0]
-    exp = experiment.with_t_out(list(t_grid)) if t_grid is not None else experiment
-    if t_grid is not None:
-        res = simulate(compiled, 10.0**x, prepare(compiled, [exp], spec.constants), sensitivities=cov is not None)
-        n = int(res.nout[0])
-        out: dict[str, list[float | None]] = {"t": [float(t) for t in exp.t_out]}
-        G = res.dy_log10()[0] if cov is not None else None
-        for j, name in enumerate(res.output_names):
-            y = res.y[0, 0, :n, j]
-            sd = (
-                np.sqrt(np.maximum(np.einsum("ti,ij,tj->t", G[0, :n, j, :], cov, G[0, :n, j, :]), 0.0))
-                if G is not None and cov is not None
-                else np.full(n, np.nan)
-            )
-            out[name] = _finite_list(y)
-            out[name + "_lo"] = _finite_list(y - _Z95 * sd)
-            out[name + "_hi"] = _finite_list(y + _Z95 * sd)
-        return out
-    return _bands(compiled, x, cov, [exp], spec.constants)[exp.id]
+    if t_grid is None:
+        return bands(compiled, x, cov, [experiment], spec.constants)[experiment.id]
+    exp = experiment.with_t_out(list(t_grid))
+    return bands(compiled, x, cov, [exp], spec.constants, grids=[np.asarray(exp.t_out, dtype=float)])[exp.id]

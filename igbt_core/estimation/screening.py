@@ -12,7 +12,6 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-import pickle
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -21,6 +20,14 @@ import numpy as np
 
 from igbt_core.estimation.problem import Problem
 from igbt_core.estimation.sampling import latin_hypercube_log10
+from igbt_core.estimation.state_format import (
+    CACHE_FORMAT,
+    StateFormatError,
+    is_legacy_pickle,
+    load_legacy_pickle,
+    pack,
+    unpack,
+)
 from igbt_core.estimation.tightening import TightenedBox, ig_tightening, joint_elites, joint_tightening, output_elites
 from igbt_core.simulate.batch import SimOptions, compile_model, simulate
 from igbt_core.simulate.codegen import CompiledModel
@@ -161,35 +168,69 @@ class ScreeningCache:
 
     # ------------------------------------------------------------------ persistence
     def to_bytes(self) -> bytes:
-        payload = {
-            "version": 1,
-            "model_key": self.model_key,
-            "samples": self.samples,
-            "seed": self.seed,
-            "grids": self.grids,
-            "y": self.y,
-            "status": self.status,
-            "signatures": self.signatures,
-            "simulations": self.simulations,
-        }
-        return pickle.dumps(payload, protocol=pickle.HIGHEST_PROTOCOL)
+        """The cache in the stored format (``igbt_core.estimation.state_format``, version 2)."""
+        header, arrays = self.to_parts()
+        return pack(CACHE_FORMAT, header, arrays)
 
     @classmethod
     def from_bytes(cls, data: bytes) -> ScreeningCache:
-        # only our own store writes these blobs; they never come from clients
-        payload = pickle.loads(data)  # noqa: S301
-        if payload.get("version") != 1:
-            raise ValueError("unsupported screening cache version")
-        return cls(
-            model_key=payload["model_key"],
-            samples=payload["samples"],
-            seed=payload["seed"],
-            grids=payload["grids"],
-            y=payload["y"],
-            status=payload["status"],
-            signatures=payload["signatures"],
-            simulations=payload["simulations"],
-        )
+        """Read :meth:`to_bytes` output, or migrate a format-version-1 pickle; raises
+        ``StateFormatError`` when the bytes cannot be read."""
+        if is_legacy_pickle(data):
+            return cls._from_v1(load_legacy_pickle(data, CACHE_FORMAT))
+        header, arrays = unpack(data, CACHE_FORMAT)
+        return cls.from_parts(header, arrays)
+
+    def to_parts(self, prefix: str = "") -> tuple[dict[str, Any], dict[str, np.ndarray]]:
+        """``(header, arrays)``: JSON-able scalars and numeric arrays named ``prefix + field``; an
+        experiment's arrays are indexed by its position in ``header["experiments"]``."""
+        ids = list(self.grids)
+        header = {
+            "model_key": self.model_key,
+            "seed": self.seed,
+            "simulations": int(self.simulations),
+            "experiments": [{"id": i, "signature": self.signatures[i]} for i in ids],
+        }
+        arrays = {prefix + "samples": np.asarray(self.samples)}
+        for k, i in enumerate(ids):
+            arrays[f"{prefix}grid.{k}"] = np.asarray(self.grids[i])
+            arrays[f"{prefix}y.{k}"] = np.asarray(self.y[i])
+            arrays[f"{prefix}status.{k}"] = np.asarray(self.status[i])
+        return header, arrays
+
+    @classmethod
+    def from_parts(cls, header: dict[str, Any], arrays: dict[str, np.ndarray], prefix: str = "") -> ScreeningCache:
+        """Inverse of :meth:`to_parts`; raises ``StateFormatError`` for a missing field."""
+        try:
+            ids = [(str(e["id"]), str(e["signature"])) for e in header["experiments"]]
+            return cls(
+                model_key=str(header["model_key"]),
+                samples=arrays[prefix + "samples"],
+                seed=None if header["seed"] is None else int(header["seed"]),
+                grids={i: arrays[f"{prefix}grid.{k}"] for k, (i, _) in enumerate(ids)},
+                y={i: arrays[f"{prefix}y.{k}"] for k, (i, _) in enumerate(ids)},
+                status={i: arrays[f"{prefix}status.{k}"] for k, (i, _) in enumerate(ids)},
+                signatures=dict(ids),
+                simulations=int(header["simulations"]),
+            )
+        except (KeyError, TypeError, ValueError) as exc:
+            raise StateFormatError(f"incomplete {CACHE_FORMAT}: {type(exc).__name__}: {exc}") from None
+
+    @classmethod
+    def _from_v1(cls, payload: dict[str, Any]) -> ScreeningCache:
+        try:
+            return cls(
+                model_key=payload["model_key"],
+                samples=np.asarray(payload["samples"]),
+                seed=payload["seed"],
+                grids=dict(payload["grids"]),
+                y=dict(payload["y"]),
+                status=dict(payload["status"]),
+                signatures=dict(payload["signatures"]),
+                simulations=int(payload["simulations"]),
+            )
+        except (KeyError, TypeError, ValueError) as exc:
+            raise StateFormatError(f"incomplete {CACHE_FORMAT} (format version 1): {exc!r}") from None
 
 
 def screen(

@@ -32,6 +32,8 @@ from igbt_core.estimation.metrics import nrmse_table, nrmse_total
 from igbt_core.estimation.noise import NoiseModel
 from igbt_core.estimation.problem import Problem, measurements_from_tables
 from igbt_core.estimation.refinement import Tracker, ga_hybrid, lhs_starts, local_refine
+from igbt_core.identifiability import practical
+from igbt_core.identifiability.practical import RSE_THRESHOLD
 from igbt_core.models.builtin import fedbatch
 from igbt_core.simulate import compile_model, prepare, simulate
 from igbt_core.simulate.experiment import Experiment
@@ -54,7 +56,6 @@ __all__ = [
 RESULTS_DIR = Path(__file__).resolve().parents[2] / "docs" / "results"
 PSEUDO_TRUE_PATH = RESULTS_DIR / "pseudo_true.json"
 NOISY_OPTIMUM_PATH = RESULTS_DIR / "noisy_optimum.json"
-RSE_THRESHOLD = 0.5
 EVALUATED_EXPERIMENTS = ("AV1", "AV2", "CV")
 
 
@@ -175,35 +176,25 @@ def thorough_fit(
 
 
 def fim_analysis(problem: Problem, x: np.ndarray, *, threshold: float = RSE_THRESHOLD) -> dict[str, Any]:
-    """Local practical identifiability at log10 θ = ``x`` from J = ∂r/∂log10θ (forward sensitivities).
-
-    Cov(log10θ) ≈ (JᵀJ)⁻¹ (σ-weighted residuals, known σ), inverted by eigen-decomposition with
-    eigenvalues floored at 1e-14·λ_max so that null directions get huge, not tiny, variances.
-    ``rse[j] = ln(10)·sd(log10θ_j)``; practically identifiable iff ``rse < threshold``.
-    """
+    """Local practical identifiability at log10 θ = ``x`` from J = ∂r/∂log10θ (forward sensitivities),
+    as JSON: :func:`igbt_core.identifiability.practical.fim_analysis` (FIM JᵀJ, its eigenvalue-floored
+    inverse, RSE = ln(10)·sd(log10θ), practically identifiable iff ``rse < threshold``) by name."""
     out = problem.residuals_and_jacobian(np.asarray(x, float))
     if out is None:
         raise RuntimeError("the simulation at the optimum failed")
-    _, J = out
-    F = J.T @ J
-    lam, V = np.linalg.eigh(F)
-    lam_f = np.maximum(lam, 1e-14 * max(float(lam.max()), 1e-300))
-    cov = (V / lam_f) @ V.T
-    sd = np.sqrt(np.diag(cov))
-    rse = math.log(10.0) * sd
-    corr = cov / np.outer(sd, sd)
+    a = practical.fim_analysis(out[1], threshold=threshold)
     names = problem.parameter_names
     lo, hi = problem.log10_bounds()
     at_bound = (np.asarray(x) - lo < 1e-6) | (hi - np.asarray(x) < 1e-6)
-    ident = [n for n, r in zip(names, rse, strict=True) if r < threshold]
+    ident = [n for n, ok in zip(names, a.identifiable, strict=True) if ok]
     return {
         "rule": f"practically identifiable iff ln(10)*sqrt([(J^T J)^-1]_jj) < {threshold:g} "
         "(first-order relative standard error; J = d r/d log10 theta, r = (y^M - y)/sigma)",
-        "rse": {n: float(r) for n, r in zip(names, rse, strict=True)},
-        "sd_log10": {n: float(s) for n, s in zip(names, sd, strict=True)},
-        "fim_eigenvalues": [float(v) for v in lam],
-        "fim_condition_number": float(lam.max() / max(lam.min(), 1e-300)),
-        "correlation": [[float(c) for c in row] for row in corr],
+        "rse": {n: float(r) for n, r in zip(names, a.rse, strict=True)},
+        "sd_log10": {n: float(s) for n, s in zip(names, a.sd_log10, strict=True)},
+        "fim_eigenvalues": [float(v) for v in a.eigenvalues],
+        "fim_condition_number": a.condition_number,
+        "correlation": [[float(c) for c in row] for row in a.correlation],
         "at_bound": {n: bool(b) for n, b in zip(names, at_bound, strict=True)},
         "practically_identifiable": ident,
         "practically_identifiable_indices": [names.index(n) for n in ident],
