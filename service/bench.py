@@ -21,6 +21,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -99,11 +100,133 @@ async def _ingest(
     return latencies, wall
 
 
+@dataclass
+class _Server:
+    """A service child process on loopback (``python -m service``) with its database and log."""
+
+    url: str
+    proc: subprocess.Popen[bytes]
+    log: Any
+    tmp: Path
+
+    def stop(self) -> None:
+        self.proc.terminate()
+        try:
+            self.proc.wait(timeout=20)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+        self.log.close()
+
+
+def _start_server(tmp: Path, db: str) -> _Server:
+    port = _free_port()
+    url = f"http://127.0.0.1:{port}"
+    env = {
+        **os.environ,
+        "IGBT_DATABASE_URL": db,
+        "IGBT_HOST": "127.0.0.1",
+        "IGBT_PORT": str(port),
+        "IGBT_LOG_LEVEL": "WARNING",
+        "IGBT_LONG_POLL_MAX_SECONDS": "120",
+    }
+    log = (tmp / "server.log").open("wb")
+    proc = subprocess.Popen([sys.executable, "-m", "service"], env=env, stdout=log, stderr=subprocess.STDOUT)
+    server = _Server(url, proc, log, tmp)
+    try:
+        deadline = time.monotonic() + 120
+        while True:
+            try:
+                if httpx.get(f"{url}/readyz", timeout=2).status_code == 200:
+                    return server
+            except httpx.HTTPError:
+                pass
+            if time.monotonic() > deadline or proc.poll() is not None:
+                raise RuntimeError(f"service did not start; see {tmp / 'server.log'}")
+            time.sleep(0.3)
+    except BaseException:
+        server.stop()
+        raise
+
+
+def _ingest_latency(url: str, key: str, clients: int, requests: int, interval: float) -> tuple[dict, dict]:
+    """Open loop (each client posts every ``interval`` s), then saturation (closed loop)."""
+    open_errors: list[str] = []
+    latencies, wall = asyncio.run(_ingest(url, key, clients, requests, interval, "open", open_errors))
+    ingest = {
+        **_percentiles(latencies),
+        "interval_s": interval,
+        "offered_per_s": clients / interval,
+        "achieved_per_s": len(latencies) / wall,
+        "transport_errors": len(open_errors),
+        "error_examples": open_errors[:3],
+    }
+    sat_errors: list[str] = []
+    latencies, wall = asyncio.run(_ingest(url, key, clients, requests, None, "sat", sat_errors))
+    saturation = {**_percentiles(latencies), "throughput_per_s": len(latencies) / wall,
+                  "transport_errors": len(sat_errors), "error_examples": sat_errors[:3]}
+    return ingest, saturation
+
+
+Point = tuple[float, str, int]  # (t, experiment id, index of the time point in the data)
+
+
+def _case_study_points(data: dict[str, Any]) -> list[Point]:
+    """The case study's AV1 and AV2 time points in time order."""
+    return sorted((float(t), e, i) for e in ("AV1", "AV2") for i, t in enumerate(data[e]["t"]))
+
+
+def _stream_warm(
+    url: str, key: str, exps: list[Any], data: dict[str, Any], points: list[Point]
+) -> tuple[list[float], list[float], list[Any]]:
+    """Post each point and wait for the estimate of its revision: seconds, compute seconds, Φ."""
+    from igbt_core.study import casestudy as cs
+
+    warm, warm_compute, warm_phi = [], [], []
+    with httpx.Client(base_url=url, headers={"Authorization": f"Bearer {key}"}, timeout=150.0) as http:
+        for exp in exps:
+            body = exp.to_json()
+            body.pop("t_out")
+            http.post("/experiments", json=body).raise_for_status()
+        http.get("/estimate", params={"min_revision": 3, "wait": 120})  # the experiments' revisions
+        for t, eid, i in points:
+            ms = [{"t": t, "output": o, "value": float(data[eid][o][i])} for o in cs.OUTPUTS]
+            t0 = time.perf_counter()
+            rev = http.post(f"/experiments/{eid}/measurements", json={"measurements": ms}).json()["revision"]
+            est = http.get("/estimate", params={"min_revision": rev, "wait": 120}).json()
+            warm.append(time.perf_counter() - t0)
+            warm_compute.append(float((est.get("timings") or {}).get("total_s", np.nan)))
+            warm_phi.append(est.get("objective"))
+    return warm, warm_compute, warm_phi
+
+
+def _cold_baseline(
+    config: dict[str, Any], exps: list[Any], data: dict[str, Any], points: list[Point], cold_points: int,
+    warm_phi: list[Any],
+) -> tuple[list[float], list[float]]:
+    """A full re-identification from scratch (same config, in process) at ``cold_points`` points:
+    seconds per point and Φ's relative gap warm − cold."""
+    from igbt_core.estimation.online import StudyConfig, reidentify
+    from igbt_core.estimation.problem import Measurement
+    from igbt_core.study import casestudy as cs
+
+    cfg = StudyConfig.from_json(config)
+    idx = np.unique(np.linspace(len(points) // 4, len(points) - 1, cold_points).astype(int))
+    cold, gaps = [], []
+    for k in idx:
+        meas = []
+        for t, eid, i in points[: k + 1]:
+            meas += [Measurement(eid, t, o, float(data[eid][o][i])) for o in cs.OUTPUTS]
+        t0 = time.perf_counter()
+        estimate, _ = reidentify(cfg, exps, meas, None)
+        cold.append(time.perf_counter() - t0)
+        if estimate.objective is not None and warm_phi[k] is not None:
+            gaps.append((warm_phi[k] - estimate.objective) / estimate.objective)
+    return cold, gaps
+
+
 def bench_service(
     clients: int = 50, requests: int = 20, cold_points: int = 8, n_sim: int = 500, interval: float = 1.0
 ) -> dict[str, Any]:
-    from igbt_core.estimation.online import StudyConfig, reidentify
-    from igbt_core.estimation.problem import Measurement
     from igbt_core.study import casestudy as cs
 
     from .admin import create_key, create_study
@@ -117,86 +240,16 @@ def bench_service(
     stream_study = create_study(settings, "stream", config)
     ingest_key = create_key(settings, ingest_study, "write")
     stream_key = create_key(settings, stream_study, "write")
-    port = _free_port()
-    url = f"http://127.0.0.1:{port}"
-    env = {
-        **os.environ,
-        "IGBT_DATABASE_URL": db,
-        "IGBT_HOST": "127.0.0.1",
-        "IGBT_PORT": str(port),
-        "IGBT_LOG_LEVEL": "WARNING",
-        "IGBT_LONG_POLL_MAX_SECONDS": "120",
-    }
-    log = (tmp / "server.log").open("wb")
-    proc = subprocess.Popen([sys.executable, "-m", "service"], env=env, stdout=log, stderr=subprocess.STDOUT)
+    data = cs.load_data("noisy")
+    exps = cs.experiments()
+    points = _case_study_points(data)
+    server = _start_server(tmp, db)
     try:
-        deadline = time.monotonic() + 120
-        while True:
-            try:
-                if httpx.get(f"{url}/readyz", timeout=2).status_code == 200:
-                    break
-            except httpx.HTTPError:
-                pass
-            if time.monotonic() > deadline or proc.poll() is not None:
-                raise RuntimeError(f"service did not start; see {tmp / 'server.log'}")
-            time.sleep(0.3)
-
-        # ---- ingest latency: open loop (each client posts every `interval` s), then saturation
-        open_errors: list[str] = []
-        latencies, wall = asyncio.run(_ingest(url, ingest_key, clients, requests, interval, "open", open_errors))
-        ingest = {
-            **_percentiles(latencies),
-            "interval_s": interval,
-            "offered_per_s": clients / interval,
-            "achieved_per_s": len(latencies) / wall,
-            "transport_errors": len(open_errors),
-            "error_examples": open_errors[:3],
-        }
-        sat_errors: list[str] = []
-        latencies, wall = asyncio.run(_ingest(url, ingest_key, clients, requests, None, "sat", sat_errors))
-        saturation = {**_percentiles(latencies), "throughput_per_s": len(latencies) / wall,
-                      "transport_errors": len(sat_errors), "error_examples": sat_errors[:3]}
-
-        # ---- warm updates while streaming the case study
-        data = cs.load_data("noisy")
-        exps = cs.experiments()
-        points = sorted((float(t), e, i) for e in ("AV1", "AV2") for i, t in enumerate(data[e]["t"]))
-        warm, warm_compute, warm_phi = [], [], []
-        with httpx.Client(base_url=url, headers={"Authorization": f"Bearer {stream_key}"}, timeout=150.0) as http:
-            for exp in exps:
-                body = exp.to_json()
-                body.pop("t_out")
-                http.post("/experiments", json=body).raise_for_status()
-            http.get("/estimate", params={"min_revision": 3, "wait": 120})  # the experiments' revisions
-            for t, eid, i in points:
-                ms = [{"t": t, "output": o, "value": float(data[eid][o][i])} for o in cs.OUTPUTS]
-                t0 = time.perf_counter()
-                rev = http.post(f"/experiments/{eid}/measurements", json={"measurements": ms}).json()["revision"]
-                est = http.get("/estimate", params={"min_revision": rev, "wait": 120}).json()
-                warm.append(time.perf_counter() - t0)
-                warm_compute.append(float((est.get("timings") or {}).get("total_s", np.nan)))
-                warm_phi.append(est.get("objective"))
+        ingest, saturation = _ingest_latency(server.url, ingest_key, clients, requests, interval)
+        warm, warm_compute, warm_phi = _stream_warm(server.url, stream_key, exps, data, points)
     finally:
-        proc.terminate()
-        try:
-            proc.wait(timeout=20)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-        log.close()
-
-    # ---- cold baseline: full re-identification from scratch per point (same config, in-process)
-    cfg = StudyConfig.from_json(config)
-    idx = np.unique(np.linspace(len(points) // 4, len(points) - 1, cold_points).astype(int))
-    cold, gaps = [], []
-    for k in idx:
-        meas = []
-        for t, eid, i in points[: k + 1]:
-            meas += [Measurement(eid, t, o, float(data[eid][o][i])) for o in cs.OUTPUTS]
-        t0 = time.perf_counter()
-        estimate, _ = reidentify(cfg, exps, meas, None)
-        cold.append(time.perf_counter() - t0)
-        if estimate.objective is not None and warm_phi[k] is not None:
-            gaps.append((warm_phi[k] - estimate.objective) / estimate.objective)
+        server.stop()
+    cold, gaps = _cold_baseline(config, exps, data, points, cold_points, warm_phi)
     warm_med = float(np.median(warm[2:]))  # the first updates include the first screening
     cold_med = float(np.median(cold))
     return {

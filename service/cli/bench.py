@@ -1,0 +1,169 @@
+"""``igbt bench {simulate,service,improve,scaling}``: figures with a baseline measured in the same run."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections.abc import Callable
+from typing import Any
+
+from service.cli._common import Command, print_result
+
+__all__ = ["COMMAND"]
+
+
+# ----------------------------------------------------------------------------- simulate
+def _human_simulate(d: dict[str, Any]) -> str:
+    s, g = d["screening"], d["sensitivities"]
+    return "\n".join(
+        [
+            f"screening {s['samples']} samples × {s['experiments']} experiments (median of {s['repeats']}):",
+            f"  igbt     {s['seconds'] * 1e3:9.1f} ms   infeasible {s['infeasible']}",
+            f"  baseline {s['baseline_seconds'] * 1e3:9.1f} ms   infeasible {s['baseline_infeasible']}"
+            f"   (scipy solve_ivp LSODA, numpy RHS)",
+            f"  speedup  {s['speedup']:9.1f} ×",
+            f"  max error {s['max_error_sigma']:.2e} σ (baseline {s['baseline_max_error_sigma']:.2e} σ);"
+            f" within 0.01 σ: {100 * s['fraction_within_0.01_sigma']:.2f} % of samples",
+            f"  reference infeasible {s['reference_infeasible']}, falsely rejected {s['false_infeasible']}",
+            f"sensitivities ({g['dimension']}-dim, 3 experiments):",
+            f"  igbt     {g['seconds'] * 1e3:9.3f} ms",
+            f"  baseline {g['baseline_seconds'] * 1e3:9.3f} ms",
+            f"  speedup  {g['speedup']:9.1f} ×   max error {g['max_error_sigma']:.2e} σ per unit log10 θ",
+            f"new model variant: screening can start after {d['compile']['states_ready_seconds']:.2f} s,"
+            f" sensitivities ready after {d['compile']['ready_seconds']:.2f} s (compiled while 1000 samples"
+            f" screen); cached in a fresh process {d['compile']['cached_seconds']:.3f} s",
+            f"M_id of the case study: {d['identifiability']['seconds']:.3f} s",
+        ]
+    )
+
+
+def _simulate(args: argparse.Namespace) -> tuple[dict[str, Any], Callable[[dict[str, Any]], str]]:
+    from igbt_core.benchmarks.compile import bench_compile
+    from igbt_core.benchmarks.identifiability import bench_identifiability
+    from igbt_core.benchmarks.simulate import bench_simulate
+    from igbt_core.simulate import SimOptions
+
+    say = (lambda m: print(f"# {m}", file=sys.stderr)) if not args.json else None
+    data = bench_simulate(
+        n=args.samples,
+        seed=args.seed,
+        repeats=args.repeats,
+        options=SimOptions(rtol=args.rtol, atol=args.atol),
+        progress=say,
+    )
+    data["compile"] = bench_compile()
+    data["identifiability"] = bench_identifiability()
+    return data, _human_simulate
+
+
+# ----------------------------------------------------------------------------- scaling
+_SCALING_LABELS = {
+    "serial": "in process, serial",
+    "pool_2": "local pool, 2 procs",
+    "dask_1": "Dask, 1 worker",
+    "dask_2": "Dask, 2 workers",
+}
+
+
+def _human_scaling(d: dict[str, Any]) -> str:
+    med, sp = d["median_seconds"], d["speedup_vs_serial"]
+    return "\n".join(
+        [
+            f"igbt reproduce: {d['runs']} × {d['method']} (N_sim {d['n_sim']}) identifications,"
+            f" median of {d['repeats']} (mean task {d['mean_task_seconds']:.3f} s):",
+            *(
+                f"  {_SCALING_LABELS[k]:<20} {med[k]:7.2f} s   {sp[k]:.2f}× serial"
+                f"   records identical to serial: {d['identical_to_serial'][k]}"
+                for k in med
+            ),
+            f"  Dask 2 vs 1 worker   {d['speedup_dask_2_vs_1']:.2f}×;"
+            f" per-task overhead {d['per_task_overhead_ms']:.2f} ms",
+        ]
+    )
+
+
+def _scaling(args: argparse.Namespace) -> tuple[dict[str, Any], Callable[[dict[str, Any]], str]]:
+    from igbt_core.benchmarks.scaling import bench_scaling
+
+    return bench_scaling(runs=args.runs, repeats=args.repeats), _human_scaling
+
+
+# ----------------------------------------------------------------------------- improve
+def _improve(args: argparse.Namespace) -> tuple[dict[str, Any], Callable[[dict[str, Any]], str]]:
+    from igbt_core.benchmarks.improve import bench_improve
+
+    return bench_improve(repeats=args.repeats), lambda d: json.dumps(d, indent=1, default=str)
+
+
+# ----------------------------------------------------------------------------- service
+def _human_service(d: dict[str, Any]) -> str:
+    i, w, c = d["ingest"], d["warm_update"], d["cold_reidentification"]
+    sat = d["ingest_saturation"]
+    gap = d["objective_relative_gap_warm_minus_cold"]
+    return "\n".join(
+        [
+            f"ingest, {i['clients']} concurrent clients × {i['requests_per_client']} posts over loopback,"
+            f" each every {i['interval_s']:g} s ({i['offered_per_s']:.0f}/s offered):",
+            f"  p50 {i['p50_ms']:.1f} ms   p90 {i['p90_ms']:.1f} ms   p99 {i['p99_ms']:.1f} ms"
+            f"   max {i['max_ms']:.1f} ms   unanswered {i['transport_errors']}",
+            f"saturation (each client re-posts at once): {sat['throughput_per_s']:.0f} posts/s,"
+            f" p50 {sat['p50_ms']:.0f} ms, p99 {sat['p99_ms']:.0f} ms, unanswered {sat['transport_errors']}",
+            f"POST → updated estimate while streaming the case study ({w['points']} points):",
+            f"  warm median {w['median_s']:.3f} s (compute {w['compute_median_s']:.3f} s),"
+            f" p90 {w['p90_s']:.3f} s",
+            f"  cold full re-identification per point: median {c['median_s']:.3f} s ({c['points']} points)",
+            f"  speedup {d['speedup_warm_vs_cold']:.1f} ×; Φ warm vs cold: median relative gap"
+            f" {gap['median']:+.2e}, worst {gap['max']:+.2e}",
+        ]
+    )
+
+
+def _service(args: argparse.Namespace) -> tuple[dict[str, Any], Callable[[dict[str, Any]], str]]:
+    from service.bench import bench_service
+
+    data = bench_service(
+        clients=args.clients, requests=args.requests, cold_points=args.cold_points, interval=args.interval
+    )
+    return data, _human_service
+
+
+#: benchmark name → runner returning (JSON result, human formatter); the order is the CLI's
+_BENCHMARKS: dict[str, Callable[[argparse.Namespace], tuple[dict[str, Any], Callable[[dict[str, Any]], str]]]] = {
+    "simulate": _simulate,
+    "service": _service,
+    "improve": _improve,
+    "scaling": _scaling,
+}
+
+
+def add_parser(sub: Any) -> argparse.ArgumentParser:
+    p: argparse.ArgumentParser = sub.add_parser(
+        "bench", help="benchmarks (figures with a baseline measured in the same run)"
+    )
+    p.add_argument("what", choices=list(_BENCHMARKS))
+    p.add_argument("--runs", type=int, default=20, help="(scaling) Monte-Carlo runs per configuration")
+    p.add_argument("--clients", type=int, default=50, help="(service) concurrent ingest clients")
+    p.add_argument("--requests", type=int, default=20, help="(service) posts per ingest client")
+    p.add_argument("--cold-points", type=int, default=8, help="(service) points re-identified cold")
+    p.add_argument("--interval", type=float, default=1.0, help="(service) seconds between one client's posts")
+    p.add_argument("--samples", type=int, default=1000)
+    p.add_argument("--repeats", type=int, default=3)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--rtol", type=float, default=1e-6)
+    p.add_argument("--atol", type=float, default=1e-8)
+    p.add_argument("--json", action="store_true")
+    return p
+
+
+def run(args: argparse.Namespace) -> int:
+    runner = _BENCHMARKS.get(args.what)
+    if runner is None:
+        print(f"unknown benchmark {args.what!r}", file=sys.stderr)
+        return 2
+    data, human = runner(args)
+    print_result(data, args.json, human)
+    return 0
+
+
+COMMAND = Command("bench", add_parser, run)
