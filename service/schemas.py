@@ -14,11 +14,11 @@ from pydantic import AfterValidator, AliasChoices, BaseModel, ConfigDict, Field,
 __all__ = [
     "ApiKeyCreate", "ApiKeyPublic", "CustomParameterIn", "CustomTermIn", "DiagnosticsPublic", "EffectRequest",
     "ErrorDetail", "ErrorResponse", "EstimatePublic", "ExperimentCreate", "ExperimentPublic", "ExperimentUpdate",
-    "ExperimentsPublic", "HealthPublic", "InputsHistoryPublic", "InputsUpdate", "InputsVersionPublic", "JobPublic",
-    "MeasurementIn", "MeasurementPublic", "MeasurementsAccepted", "MeasurementsCreate", "MeasurementsPublic",
-    "ModelChangePublic", "ModelPublic", "ModelVersionPublic", "ModelVersionsPublic", "NoiseIn", "ParameterEstimate",
-    "PredictPublic", "PredictRequest", "ReadyPublic", "StudyConfigIn", "StudyPublic", "VersionError",
-    "VersionParameter",
+    "ExperimentsPublic", "ExplorationPublic", "HealthPublic", "InputsHistoryPublic", "InputsUpdate",
+    "InputsVersionPublic", "JobPublic", "MIdPublic", "MeasurementIn", "MeasurementPublic", "MeasurementsAccepted",
+    "MeasurementsCreate", "MeasurementsPublic", "ModelChangePublic", "ModelPublic", "ModelVersionPublic",
+    "ModelVersionsPublic", "NoiseIn", "ParameterEstimate", "PredictPublic", "PredictRequest", "ReadyPublic",
+    "StateRebuiltPublic", "StudyConfigIn", "StudyPublic", "VersionError", "VersionParameter",
 ]
 
 def _utc(dt: datetime) -> datetime:
@@ -208,14 +208,45 @@ class MeasurementsPublic(BaseModel):
 
 
 # -------------------------------------------------------------------------------------- estimate
+Bounds = Annotated[list[float | None], Field(min_length=2, max_length=2, description="[lower, upper]")]
+
+
 class ParameterEstimate(BaseModel):
-    model_config = ConfigDict(extra="allow")
+    """One parameter (linear units). Fields an older stored estimate lacks are ``null``."""
 
     value: float | None = None
-    ci95: list[float | None] | None = None
-    prior_bounds: list[float | None] | None = None
-    tightened_bounds: list[float | None] | None = None
-    identifiable_from: list[str] | None = None
+    ci95: Bounds | None = Field(default=None,
+                                description="95 % Wald interval from the Fisher information, within the prior")
+    ci95_clipped_to_prior: bool | None = Field(default=None, description="the linearised interval left the prior box")
+    practically_identifiable: bool | None = Field(
+        default=None, description="first-order relative standard error ln(10)·log10_sd below 50 %")
+    log10_sd: float | None = Field(default=None, description="standard deviation of log10 θ̂")
+    prior_bounds: Bounds | None = None
+    tightened_bounds: Bounds | None = Field(default=None, description="the identifiability-guided tightened box")
+    identifiable_from: list[str] | None = Field(default=None,
+                                                description="outputs whose elites tightened this parameter")
+
+
+class MIdPublic(BaseModel):
+    """The structural identifiability matrix M_id (outputs × parameters, 0/1) and its source."""
+
+    matrix: list[list[int]]
+    outputs: list[str]
+    parameters: list[str]
+    assumption: str
+
+
+class ExplorationPublic(BaseModel):
+    """Whether a warm update also ran the exploration starts, and why."""
+
+    ran: bool
+    reason: str
+
+
+class StateRebuiltPublic(BaseModel):
+    """The kept online state could not be used (unreadable, another model): screening started afresh."""
+
+    reason: str
 
 
 class JobPublic(_Out):
@@ -228,15 +259,27 @@ class JobPublic(_Out):
 
 
 class EstimatePublic(BaseModel):
-    """The compute body (``igbt_core.estimation.online.reidentify``) plus bookkeeping; non-finite numbers are null."""
+    """The compute body (``igbt_core.estimation.online.reidentify``, made JSON by
+    ``service.estimates.estimate_body``) plus bookkeeping; non-finite numbers are null. An estimate
+    stored by an older version lacks some fields: they are null (or empty)."""
 
-    model_config = ConfigDict(extra="allow", json_schema_extra={"examples": [{
-        "revision": 7, "data_revision": 7, "status": "ok", "model_version": 1, "stale": False,
-        "parameters": {"mu_maxX": {"value": 0.094, "ci95": [0.08, 0.11], "prior_bounds": [0.001, 1.0],
+    model_config = ConfigDict(json_schema_extra={"examples": [{
+        "revision": 7, "data_revision": 7, "status": "ok", "model_version": 1, "stale": False, "message": None,
+        "parameters": {"mu_maxX": {"value": 0.094, "ci95": [0.08, 0.11], "ci95_clipped_to_prior": False,
+                                   "practically_identifiable": True, "log10_sd": 0.04, "prior_bounds": [0.001, 1.0],
                                    "tightened_bounds": [0.05, 0.2], "identifiable_from": ["c_S", "c_X"]}},
-        "objective": 41.2, "nrmse_total": 1.31, "nrmse": {"AV1": {"c_S": 0.4, "c_X": 0.5, "c_P": 0.41}},
+        "objective": 41.2, "n_measurements": 36, "degrees_of_freedom": 28, "nrmse_total": 1.31,
+        "nrmse": {"AV1": {"c_S": 0.4, "c_X": 0.5, "c_P": 0.41}},
         "trajectories": {"AV1": {"t": [0.0, 1.0], "c_S": [27.0, 26.1], "c_S_lo": [26.5, 25.6], "c_S_hi": [27.5, 26.6]}},
-        "n_eval": {"screening": 500, "refinement": 120}, "timings": {"total_s": 2.1}, "seed": 0, "error": None,
+        "covariance_log10": [[0.0016]],
+        "m_id": {"matrix": [[1, 1]], "outputs": ["c_X"], "parameters": ["Y_SX", "mu_maxX"],
+                 "assumption": "generic rank"},
+        "n_eval": {"screening_new_simulations": 0, "screening_cached_samples": 500, "refinement": 12,
+                   "state_simulations": 14, "sensitivity_simulations": 12},
+        "starts": 1, "exploration": {"ran": False, "reason": "Φ rose by 2.1 for 3 new residuals (≤ 10.3): consistent"},
+        "timings": {"screening_s": 0.01, "tightening_s": 0.001, "refinement_s": 0.03, "uncertainty_s": 0.01,
+                    "total_s": 0.05},
+        "seed": 0, "screening_interpolated": False, "state_rebuilt": None, "error": None,
         "job": {"id": 3, "status": "done", "requested_revision": 7, "started_revision": 7, "attempts": 1,
                 "error": None},
         "created_at": "2024-06-01T08:00:05Z"}]})
@@ -246,14 +289,30 @@ class EstimatePublic(BaseModel):
     status: Literal["pending", "ok", "insufficient_data", "failed"]
     model_version: int
     stale: bool = Field(description="true when newer data exist than this estimate reflects")
+    message: str | None = Field(default=None, description="why nothing was fitted (no data on a fit experiment yet)")
     parameters: dict[str, ParameterEstimate] = Field(default_factory=dict)
-    objective: float | None = None
+    objective: float | None = Field(default=None, description="Φ_PI (eq 3) at the estimate")
+    n_measurements: int | None = Field(default=None, description="fit measurements used")
+    degrees_of_freedom: int | None = Field(default=None, description="n_measurements − number of parameters")
     nrmse_total: float | None = None
-    nrmse: dict[str, dict[str, float | None]] = Field(default_factory=dict)
-    trajectories: dict[str, dict[str, list[float | None]]] = Field(default_factory=dict)
-    n_eval: dict[str, Any] = Field(default_factory=dict)
-    timings: dict[str, Any] = Field(default_factory=dict)
+    nrmse: dict[str, dict[str, float | None]] = Field(default_factory=dict,
+                                                      description="NRMSE (eq 23) per experiment and output")
+    trajectories: dict[str, dict[str, list[float | None]]] = Field(
+        default_factory=dict, description="{experiment: {t, output, output_lo, output_hi, …}} on a dense grid")
+    covariance_log10: list[list[float | None]] | None = Field(
+        default=None,
+        description="covariance of log10 θ̂ (parameters × parameters, model order) from the Fisher information")
+    m_id: MIdPublic | None = None
+    n_eval: dict[str, int] = Field(default_factory=dict, description=(
+        "evaluation counts: screening_new_simulations, screening_cached_samples, refinement, state_simulations, "
+        "sensitivity_simulations"))
+    starts: int | None = Field(default=None, description="local refinement runs of this update")
+    exploration: ExplorationPublic | None = None
+    timings: dict[str, float | None] = Field(default_factory=dict, description="seconds per stage")
     seed: int | None = None
+    screening_interpolated: bool | None = Field(
+        default=None, description="some measurement times were read off the cached screening grid by interpolation")
+    state_rebuilt: StateRebuiltPublic | None = None
     error: str | None = None
     job: JobPublic | None = None
     created_at: UtcDatetime | None = None
@@ -272,7 +331,7 @@ class PredictRequest(_In):
 
 
 class PredictPublic(BaseModel):
-    model_config = ConfigDict(extra="allow", json_schema_extra={"examples": [{
+    model_config = ConfigDict(json_schema_extra={"examples": [{
         "experiment_id": "AV2", "estimate_revision": 7, "model_version": 1, "t_end": 120.0,
         "trajectories": {"AV2": {"t": [0.0, 60.0, 120.0], "c_X": [2.0, 9.1, 14.2], "c_X_lo": [2.0, 8.7, 13.1],
                                  "c_X_hi": [2.0, 9.5, 15.3]}}}]})

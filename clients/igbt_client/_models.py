@@ -16,8 +16,8 @@ if TYPE_CHECKING:
 
 __all__ = [
     "ApiKey", "Diagnostics", "Estimate", "Experiment", "ExperimentList", "InputHistory", "InputsVersion", "Job",
-    "Measurement", "MeasurementAck", "MeasurementList", "MeasurementRecord", "Model", "ModelVersion",
-    "ModelVersionList", "ParameterEstimate", "Prediction", "Study", "VersionError",
+    "Measurement", "MeasurementAck", "MeasurementList", "MeasurementRecord", "Model", "ModelChange", "ModelVersion",
+    "ModelVersionList", "ParameterEstimate", "Prediction", "Study", "VersionError", "VersionParameter",
 ]
 
 Inputs = dict[str, list[list[float]]]
@@ -109,10 +109,15 @@ class MeasurementAck(BaseResponse):
 
 # -------------------------------------------------------------------------------------- estimate
 class ParameterEstimate(BaseResponse):
-    """One parameter: value, 95 % CI, prior and tightened bounds, the outputs it is identifiable from."""
+    """One parameter: value, 95 % CI (``ci95_clipped_to_prior``: cut at the prior box), whether it is
+    practically identifiable (relative standard error ln(10)·``log10_sd`` below 50 %), prior and
+    tightened bounds, the outputs it is identifiable from."""
 
     value: float | None = None
     ci95: list[float | None] | None = None
+    ci95_clipped_to_prior: bool | None = None
+    practically_identifiable: bool | None = None
+    log10_sd: float | None = None
     prior_bounds: list[float | None] | None = None
     tightened_bounds: list[float | None] | None = None
     identifiable_from: list[str] | None = None
@@ -129,21 +134,34 @@ class Job(BaseResponse):
 
 class Estimate(BaseResponse):
     """The current estimate. ``status``: ``pending`` (none yet), ``ok``, ``insufficient_data`` or
-    ``failed`` (``error`` says why); ``revision``: the data revision it reflects."""
+    ``failed`` (``error`` says why); ``revision``: the data revision it reflects.
+
+    ``covariance_log10``: of log10 θ̂ (parameters × parameters, in the model's order); ``m_id``:
+    ``{"matrix", "outputs", "parameters", "assumption"}``; ``exploration``: ``{"ran", "reason"}``;
+    ``state_rebuilt``: ``{"reason"}`` when the kept screening state could not be used."""
 
     revision: int | None = None
     data_revision: int = 0
     status: str
     model_version: int
     stale: bool = False
+    message: str | None = None
     parameters: dict[str, ParameterEstimate] = Field(default_factory=dict)
     objective: float | None = None
+    n_measurements: int | None = None
+    degrees_of_freedom: int | None = None
     nrmse_total: float | None = None
     nrmse: dict[str, dict[str, float | None]] = Field(default_factory=dict)
     trajectories: Trajectories = Field(default_factory=dict)
+    covariance_log10: list[list[float | None]] | None = None
+    m_id: dict[str, Any] | None = None
     n_eval: dict[str, Any] = Field(default_factory=dict)
+    starts: int | None = None
+    exploration: dict[str, Any] | None = None
     timings: dict[str, Any] = Field(default_factory=dict)
     seed: int | None = None
+    screening_interpolated: bool | None = None
+    state_rebuilt: dict[str, Any] | None = None
     error: str | None = None
     job: Job | None = None
     created_at: datetime | None = None
@@ -194,11 +212,32 @@ class Model(BaseResponse):
     spec: dict[str, Any] = Field(default_factory=dict)
 
 
+class ModelChange(Model):
+    """A model version just added or made current, with the data revision the change created
+    (wait for the estimate of ``data_revision``)."""
+
+    data_revision: int
+
+
 class VersionError(BaseResponse):
+    """One estimate of a model version: Φ, AIC = Φ + 2p, BIC = Φ + p ln m (m fit measurements), NRMSE."""
+
     revision: int
     status: str
     objective: float | None = None
     nrmse_total: float | None = None
+    nrmse: dict[str, dict[str, float | None]] = Field(default_factory=dict)
+    aic: float | None = None
+    bic: float | None = None
+    n_parameters: int | None = None
+    n_measurements: int | None = None
+
+
+class VersionParameter(BaseResponse):
+    """A parameter of a version's latest ``ok`` estimate: value and 95 % CI."""
+
+    value: float | None = None
+    ci95: list[float | None] | None = None
 
 
 class ModelVersion(BaseResponse):
@@ -210,7 +249,11 @@ class ModelVersion(BaseResponse):
     note: str = ""
     created_at: datetime | None = None
     current: bool = False
+    effects: list[str] = Field(default_factory=list)
+    n_parameters: int | None = None
     errors: list[VersionError] = Field(default_factory=list)
+    estimate_revision: int | None = None
+    parameters: dict[str, VersionParameter] = Field(default_factory=dict)
 
 
 class ModelVersionList(BaseResponse):

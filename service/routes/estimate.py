@@ -5,15 +5,13 @@ from __future__ import annotations
 import asyncio
 import logging
 import time
-from datetime import UTC
 from typing import Annotated, Any
 
 from fastapi import APIRouter, Query, Request
 from fastapi.concurrency import run_in_threadpool
-from fastapi.responses import JSONResponse
 
 from .. import store
-from ..compute import ComputeUnavailableError, jsonable, online_available, run_predict
+from ..compute import ComputeUnavailableError, online_available, run_predict
 from ..db import read_session
 from ..deps import PredictorDep, ReadAuth, SettingsDep
 from ..errors import ComputeTimeoutError, InputValidationError, NoEstimateError, UnavailableError, error_responses
@@ -25,29 +23,23 @@ router = APIRouter(tags=["estimate"], responses=error_responses(422))
 log = logging.getLogger("igbt.service")
 
 
-def _iso(dt: Any) -> str | None:
-    if dt is None:
-        return None
-    return (dt if dt.tzinfo else dt.replace(tzinfo=UTC)).isoformat()
-
-
-def load_estimate(request: Request, study_id: str) -> dict[str, Any]:
-    """The estimate body for the study's current model version (``pending`` if none yet)."""
+def load_estimate(request: Request, study_id: str) -> EstimatePublic:
+    """The estimate for the study's current model version (``pending`` if none yet): the stored body
+    (any shape ever stored) plus bookkeeping, validated against the response model."""
     with read_session(request.app.state.read_sessions) as session:
         study = store.get_study(session, study_id)
         assert study is not None
         est = store.latest_estimate(session, study_id, study.model_version)
-        job = store.latest_job(session, study_id)
-        job_json = JobPublic.model_validate(job).model_dump() if job else None
+        row = store.latest_job(session, study_id)
+        job = JobPublic.model_validate(row) if row else None
         if est is None:
-            return {"revision": None, "data_revision": study.revision, "status": "pending",
-                    "model_version": study.model_version, "stale": study.revision > 0, "parameters": {},
-                    "error": None, "job": job_json, "created_at": None}
+            return EstimatePublic(revision=None, data_revision=study.revision, status="pending",
+                                  model_version=study.model_version, stale=study.revision > 0, job=job)
         body = dict(est.body) if isinstance(est.body, dict) else {}
         body.update(revision=est.revision, data_revision=study.revision, status=est.status,
                     model_version=est.model_version, stale=est.revision < study.revision, error=est.error,
-                    job=job_json, created_at=_iso(est.created_at))
-        return body
+                    job=job, created_at=est.created_at)
+        return EstimatePublic.model_validate(body)
 
 
 @router.get("/estimate", response_model=EstimatePublic, responses=error_responses(401, 422))
@@ -56,17 +48,17 @@ async def get_estimate(request: Request, principal: ReadAuth, settings: Settings
                                                                  description="wait until revision ≥ this")] = None,
                        wait: Annotated[float, Query(ge=0, le=3600, allow_inf_nan=False,
                                                     description="seconds to long-poll (capped)")] = 0.0,
-                       ) -> JSONResponse:
+                       ) -> EstimatePublic:
     """The current estimate. With ``min_revision=R&wait=S`` waits up to S seconds (capped at
     ``long_poll_max_seconds``) until the estimate reflects data revision R; on timeout it returns
     the latest estimate as it is (check ``revision``)."""
     deadline = time.monotonic() + min(wait, settings.long_poll_max_seconds)
     while True:
         since = change_version(request, principal.study_id)
-        body = await run_in_threadpool(load_estimate, request, principal.study_id)
-        reached = min_revision is None or (body["revision"] is not None and body["revision"] >= min_revision)
+        estimate = await run_in_threadpool(load_estimate, request, principal.study_id)
+        reached = min_revision is None or (estimate.revision is not None and estimate.revision >= min_revision)
         if reached or time.monotonic() >= deadline or await request.is_disconnected():
-            return JSONResponse(jsonable(body))
+            return estimate
         await wait_for_change(request, principal.study_id, since, deadline)
 
 
@@ -96,7 +88,7 @@ def _predict_args(request: Request, study_id: str, experiment_id: str, body: Pre
 @router.post("/experiments/{experiment_id}/predict", response_model=PredictPublic,
              responses=error_responses(400, 401, 404, 409, 413, 422, 503), tags=["estimate"])
 async def predict(experiment_id: str, body: PredictRequest, request: Request, principal: ReadAuth,
-                  settings: SettingsDep, predictor: PredictorDep) -> JSONResponse:
+                  settings: SettingsDep, predictor: PredictorDep) -> PredictPublic:
     """Predicted trajectories with bands for hypothetical future inputs (the past stays as measured),
     from the latest ``ok`` estimate."""
     config, spec, est, data, t_grid, revision, model_version = await run_in_threadpool(
@@ -113,6 +105,5 @@ async def predict(experiment_id: str, body: PredictRequest, request: Request, pr
         raise UnavailableError(str(exc)) from None
     except ValueError as exc:
         raise InputValidationError(str(exc), field=getattr(exc, "field", None)) from None
-    out = {"experiment_id": experiment_id, "estimate_revision": revision, "model_version": model_version,
-           "t_end": data["t_end"], "trajectories": {experiment_id: traj}}
-    return JSONResponse(jsonable(out))
+    return PredictPublic(experiment_id=experiment_id, estimate_revision=revision, model_version=model_version,
+                         t_end=data["t_end"], trajectories={experiment_id: traj})

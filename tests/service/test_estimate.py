@@ -58,3 +58,76 @@ def test_model_routes(env: Env) -> None:
     m = env.client.get("/model", headers=env.h("read")).json()
     assert m["version"] == 1 and m["spec"]["name"] == "fedbatch" and len(m["content_hash"]) == 16
     assert [p["name"] for p in m["spec"]["parameters"]][:2] == ["Y_SX", "mu_maxX"]
+
+
+OLD_NO_DATA_BODY = {  # the no-data body stored before estimates were typed
+    "status": "insufficient_data", "message": "no measurements on any fit experiment yet",
+    "parameters": {"mu_maxX": {"value": None, "ci95": None, "prior_bounds": [0.001, 1.0], "tightened_bounds": None,
+                               "identifiable_from": []}},
+    "objective": None, "nrmse_total": None, "nrmse": {}, "trajectories": {},
+    "n_eval": {"screening": 0, "refinement": 0}, "timings": {}, "seed": 0,
+}
+
+
+def test_an_estimate_stored_in_an_older_shape_is_served_with_the_declared_fields_only(env: Env) -> None:
+    from service.schemas import EstimatePublic, ParameterEstimate
+
+    env.post("/experiments", EXPERIMENT)
+    _put(env, 1, "insufficient_data", **{k: v for k, v in OLD_NO_DATA_BODY.items() if k != "status"},
+         undeclared_key="dropped")
+    body = env.client.get("/estimate", headers=env.h("read")).json()
+    assert set(body) == set(EstimatePublic.model_fields)  # every declared field, nothing else
+    assert (body["status"], body["message"], body["revision"]) == ("insufficient_data", OLD_NO_DATA_BODY["message"], 1)
+    p = body["parameters"]["mu_maxX"]
+    assert set(p) == set(ParameterEstimate.model_fields)
+    assert p["prior_bounds"] == [0.001, 1.0] and p["practically_identifiable"] is None and p["log10_sd"] is None
+    assert body["n_eval"] == {"screening": 0, "refinement": 0}
+    assert body["m_id"] is None and body["exploration"] is None and body["state_rebuilt"] is None
+
+
+def _estimate() -> object:
+    import numpy as np
+
+    from igbt_core.estimation.estimate import (
+        Estimate,
+        EstimateStatus,
+        EvaluationCounts,
+        ExplorationDecision,
+        MIdBlock,
+        OutputBand,
+        ParameterEstimate,
+        StateRebuilt,
+        Trajectory,
+    )
+
+    nan = float("nan")
+    p = ParameterEstimate(name="mu_maxX", value=0.1, ci95=(0.05, 0.2), ci95_clipped_to_prior=False,
+                          practically_identifiable=True, log10_sd=0.05, prior_bounds=(1e-3, 1.0),
+                          tightened_bounds=(0.01, 0.5), identifiable_from=("c_X",))
+    traj = Trajectory(t=np.array([0.0, 1.0]), outputs={"c_X": OutputBand(y=np.array([1.0, 2.0]),
+                                                                          lo=np.array([nan, 1.5]),
+                                                                          hi=np.array([np.inf, 2.5]))})
+    return Estimate(status=EstimateStatus.OK, parameters={"mu_maxX": p}, objective=3.5, n_measurements=3,
+                    degrees_of_freedom=2, nrmse_total=0.5, nrmse={"AV1": {"c_X": 0.5, "c_S": nan}},
+                    trajectories={"AV1": traj}, covariance_log10=np.array([[0.0025]]),
+                    m_id=MIdBlock(np.array([[1]], dtype=np.int8), ("c_X",), ("mu_maxX",), "generic"),
+                    n_eval=EvaluationCounts(screening_new_simulations=1, screening_cached_samples=60),
+                    starts=2, exploration=ExplorationDecision(True, "cold start"), timings={"total_s": 0.1}, seed=7,
+                    screening_interpolated=False, state_rebuilt=StateRebuilt("unreadable"))
+
+
+def test_the_json_body_of_an_estimate_is_served_as_computed(env: Env) -> None:
+    from service.estimates import estimate_body
+
+    body = estimate_body(_estimate())  # type: ignore[arg-type]
+    assert body["trajectories"]["AV1"] == {"t": [0.0, 1.0], "c_X": [1.0, 2.0], "c_X_lo": [None, 1.5],
+                                           "c_X_hi": [None, 2.5]}
+    assert body["nrmse"] == {"AV1": {"c_X": 0.5, "c_S": None}} and body["covariance_log10"] == [[0.0025]]
+    assert body["m_id"] == {"matrix": [[1]], "outputs": ["c_X"], "parameters": ["mu_maxX"], "assumption": "generic"}
+    assert body["state_rebuilt"] == {"reason": "unreadable"} and body["exploration"] == {"ran": True,
+                                                                                          "reason": "cold start"}
+    env.post("/experiments", EXPERIMENT)
+    with write_session(env.app.state.write_sessions) as s:
+        store.put_estimate(s, env.study, 1, 1, "ok", body, None, None)
+    served = env.client.get("/estimate", headers=env.h("read")).json()
+    assert {k: served[k] for k in body} == body  # every field of the body is declared and served unchanged

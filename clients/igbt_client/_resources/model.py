@@ -6,7 +6,7 @@ from collections.abc import Mapping
 from typing import Any
 
 from .._base_client import parse_response
-from .._models import Model, ModelVersionList
+from .._models import Model, ModelChange, ModelVersionList
 from ._base import AsyncResource, SyncResource
 
 __all__ = ["AsyncModelResource", "ModelResource"]
@@ -38,12 +38,15 @@ class ModelResource(SyncResource):
         return parse_response(ModelVersionList, self._client.request("GET", "/model/versions"))
 
     def add_effect(self, effect: str | None = None, target: str | None = None,
-                   options: Mapping[str, Any] | None = None, *, custom: Mapping[str, Any] | None = None) -> Model:
+                   options: Mapping[str, Any] | None = None, *, custom: Mapping[str, Any] | None = None
+                   ) -> ModelChange:
         """``POST /model/effects``: a named effect on a target (``"haldane"``, ``"r_X"``) or a custom
         term (``custom={"target", "expression", "parameters"?, "mode"?}``) → a new model version,
-        re-screened and refit. Not retried after the request was sent (a retry could add it twice)."""
+        re-screened and refit (its ``data_revision``: wait for the estimate of that revision). Not
+        retried after the request was sent (a retry could add it twice)."""
         body = _effect_body(effect, target, options, custom)
-        return parse_response(Model, self._client.request("POST", "/model/effects", json=body, idempotent=False))
+        response = self._client.request("POST", "/model/effects", json=body, idempotent=False)
+        return parse_response(ModelChange, response)
 
 
 class AsyncModelResource(AsyncResource):
@@ -57,7 +60,7 @@ class AsyncModelResource(AsyncResource):
 
     async def add_effect(self, effect: str | None = None, target: str | None = None,
                          options: Mapping[str, Any] | None = None, *,
-                         custom: Mapping[str, Any] | None = None) -> Model:
+                         custom: Mapping[str, Any] | None = None) -> ModelChange:
         body = _effect_body(effect, target, options, custom)
         response = await self._client.request("POST", "/model/effects", json=body, idempotent=False)
-        return parse_response(Model, response)
+        return parse_response(ModelChange, response)
