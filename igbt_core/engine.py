@@ -11,6 +11,9 @@ Results are yielded as ``(index, result)`` in completion order. Every stochastic
 own seed, so results do not depend on the backend or on which worker ran a task. On Dask, a task
 whose worker dies is re-run elsewhere (``retries``); the count of such events is reported in
 ``ExecutionReport``.
+
+This module imports nothing from the rest of ``igbt_core`` (it sits below every layer); chunked
+screening on a cluster is ``igbt_core.estimation.screening.screen_distributed``.
 """
 
 from __future__ import annotations
@@ -21,9 +24,7 @@ from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field
 from typing import Any
 
-import numpy as np
-
-__all__ = ["execute", "ExecutionReport", "dask_client", "screen_distributed"]
+__all__ = ["execute", "ExecutionReport", "dask_client"]
 
 
 @dataclass
@@ -142,46 +143,3 @@ def _retried(client: Any, futures: Sequence[Any]) -> int:
         return int(client.run_on_scheduler(count))
     except Exception:  # noqa: BLE001 - informational only
         return 0
-
-
-# ----------------------------------------------------------------------------- chunked screening
-def _simulate_chunk(args: tuple[dict[str, Any], list[dict[str, Any]], np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
-    """Worker side: simulate one chunk of samples on the experiments (outputs, statuses)."""
-    from igbt_core.models.spec import ModelSpec
-    from igbt_core.simulate.batch import simulate
-    from igbt_core.study.dataset import experiment_from_body
-
-    spec_json, bodies, samples = args
-    spec = ModelSpec.from_json(spec_json)
-    exps = [experiment_from_body(b) for b in bodies]
-    res = simulate(spec, samples, exps)
-    return res.y, res.status
-
-
-def screen_distributed(
-    spec: Any,
-    experiments: Sequence[Any],
-    samples: np.ndarray,
-    *,
-    chunks: int,
-    scheduler: str | None = None,
-    workers: int = 2,
-    client: Any = None,
-    report: ExecutionReport | None = None,
-) -> tuple[np.ndarray, np.ndarray]:
-    """Simulate ``samples`` in ``chunks`` pieces across workers; (y, status) identical to one batch."""
-    bodies = [e.to_json() for e in experiments]
-    parts = np.array_split(np.asarray(samples, dtype=float), chunks)
-    tasks = [(spec.to_json(), bodies, p) for p in parts if len(p)]
-    results: dict[int, tuple[np.ndarray, np.ndarray]] = {}
-    for i, r in execute(_simulate_chunk, tasks, scheduler=scheduler, workers=workers, client=client, report=report):
-        results[i] = r
-    maxout = max(r[0].shape[2] for r in results.values())
-    ys = []
-    for i in range(len(tasks)):
-        y = results[i][0]
-        if y.shape[2] < maxout:
-            pad = np.full((*y.shape[:2], maxout - y.shape[2], y.shape[3]), np.nan)
-            y = np.concatenate([y, pad], axis=2)
-        ys.append(y)
-    return np.concatenate(ys), np.concatenate([results[i][1] for i in range(len(tasks))])

@@ -9,21 +9,24 @@ from pydantic import ValidationError
 from sqlalchemy import Engine
 from sqlalchemy.orm import Session, sessionmaker
 
+from igbt_core.errors import IgbtError
+from igbt_core.estimation.config import StudyConfig
+
 from . import store
-from .compute import ConfigError, build_config, config_to_json, default_config
+from .compute import build_config, default_config, stored_config
 from .db import make_engine, make_sessionmaker, run_migrations, write_session
-from .errors import AlreadyExistsError, InputValidationError, NotFoundError, field_path
+from .errors import AlreadyExistsError, InputValidationError, NotFoundError, field_path, from_core_error
 from .settings import Settings
 
 __all__ = ["create_key", "create_study", "ensure_study", "resolve_config"]
 
 
-def resolve_config(settings: Settings, config: Any) -> Any:
+def resolve_config(settings: Settings, config: StudyConfig | Mapping[str, Any] | None) -> StudyConfig:
     """A ``StudyConfig`` from ``None`` (the default), a ``StudyConfig``, or a mapping in the
     service's study-config format (``schemas.StudyConfigIn``). Raises ``InputValidationError``."""
     if config is None:
         return default_config()
-    if not isinstance(config, Mapping):
+    if isinstance(config, StudyConfig):
         return config
     try:
         return build_config(config, max_spec_bytes=settings.max_spec_bytes,
@@ -31,19 +34,20 @@ def resolve_config(settings: Settings, config: Any) -> Any:
     except ValidationError as exc:
         first = exc.errors()[0]
         raise InputValidationError(str(first["msg"]), field=field_path(first["loc"])) from None
-    except ConfigError as exc:
-        raise InputValidationError(str(exc).split(": ", 1)[-1], field=exc.field) from None
+    except IgbtError as exc:
+        raise from_core_error(exc) from None
 
 
-def _insert_study(session: Session, name: str, config: Any) -> str:
+def _insert_study(session: Session, name: str, config: StudyConfig) -> str:
+    """The study row (its config without the model) and model version 1 (the model)."""
     if store.get_study_by_name(session, name) is not None:
         raise AlreadyExistsError(f"a study named {name!r} exists", field="name")
     spec = config.model
-    study = store.create_study(session, name, config_to_json(config), spec.to_json(), spec.content_hash())
+    study = store.create_study(session, name, stored_config(config), spec.to_json(), spec.content_hash())
     return study.id
 
 
-def ensure_study(writer: sessionmaker[Session], name: str, config: Any) -> str:
+def ensure_study(writer: sessionmaker[Session], name: str, config: StudyConfig) -> str:
     """The id of the study ``name``, creating it with ``config`` if it does not exist."""
     with write_session(writer) as session:
         existing = store.get_study_by_name(session, name)
@@ -59,7 +63,7 @@ def _engine(settings: Settings) -> Engine:
     return engine
 
 
-def create_study(settings: Settings, name: str, config: Any = None) -> str:
+def create_study(settings: Settings, name: str, config: StudyConfig | Mapping[str, Any] | None = None) -> str:
     """Create a study; returns its id. ``config``: see :func:`resolve_config`."""
     if not name or len(name) > 200:
         raise InputValidationError("must be 1 to 200 characters", field="name")

@@ -1,4 +1,5 @@
-"""``Annotated`` dependencies: settings, sessions, the caller's study and role."""
+"""``Annotated`` dependencies: settings, sessions, what the app owns (predictor, group committer,
+cache of parsed specs), the caller's study and role."""
 
 from __future__ import annotations
 
@@ -11,15 +12,17 @@ from fastapi.security import APIKeyHeader, HTTPAuthorizationCredentials, HTTPBea
 from sqlalchemy.orm import Session, sessionmaker
 
 from . import store
-from .compute import ComputeExecutor
 from .db import read_session
 from .errors import ForbiddenError, UnauthorizedError
+from .executor import ComputeExecutor
+from .ingest import GroupCommitter
 from .metrics import Metrics
 from .settings import Settings
+from .validation import ModelCache
 
 __all__ = [
-    "AdminAuth", "MetricsDep", "Principal", "PredictorDep", "ReadAuth", "SessionDep", "SettingsDep", "WriteAuth",
-    "WriterDep",
+    "AdminAuth", "CommitterDep", "MetricsDep", "ModelsDep", "Principal", "PredictorDep", "ReadAuth", "SessionDep",
+    "SettingsDep", "WriteAuth", "WriterDep",
 ]
 
 
@@ -44,11 +47,21 @@ def get_predictor(request: Request) -> ComputeExecutor:
     return request.app.state.predictor  # type: ignore[no-any-return]
 
 
+def get_committer(request: Request) -> GroupCommitter:
+    return request.app.state.committer  # type: ignore[no-any-return]
+
+
+def get_models(request: Request) -> ModelCache:
+    return request.app.state.models  # type: ignore[no-any-return]
+
+
 SettingsDep = Annotated[Settings, Depends(get_settings)]
 SessionDep = Annotated[Session, Depends(get_session)]
 WriterDep = Annotated[sessionmaker[Session], Depends(get_writer)]
 MetricsDep = Annotated[Metrics, Depends(get_metrics)]
 PredictorDep = Annotated[ComputeExecutor, Depends(get_predictor)]
+CommitterDep = Annotated[GroupCommitter, Depends(get_committer)]
+ModelsDep = Annotated[ModelCache, Depends(get_models)]
 
 
 @dataclass(frozen=True)

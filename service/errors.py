@@ -20,8 +20,11 @@ ServiceError                        500 internal_error
 └── UnavailableError                503 unavailable
     └── ComputeTimeoutError         504 compute_timeout
 
-Core errors (``SpecError``, ``ExperimentError``, ``ValueError`` from configs) become
-``InputValidationError`` in :func:`from_core_error`.
+Core errors for bad input (``igbt_core.errors.IgbtError``: ``SpecError``, ``ExpressionError``,
+``ExperimentError``, ``ConfigError``, ``DatasetError``) become ``InputValidationError`` (422
+``validation_error``) here and nowhere else: :func:`from_core_error` reads their ``field`` and
+``message`` attributes (optionally under a prefix), and the app's handler does the same for one
+that leaves a route. A 4xx names the field; no stack trace or server path is ever sent.
 """
 
 from __future__ import annotations
@@ -34,6 +37,8 @@ from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from starlette.exceptions import HTTPException as StarletteHTTPException
+
+from igbt_core.errors import IgbtError
 
 __all__ = [
     "AlreadyExistsError", "BadRequestError", "ComputeTimeoutError", "ConflictError", "ERROR_RESPONSES",
@@ -136,15 +141,11 @@ def field_path(loc: Sequence[int | str], prefix: str = "") -> str | None:
     return out or None
 
 
-def from_core_error(exc: Exception, prefix: str = "") -> ServiceError:
-    """Map an ``igbt_core`` validation error to :class:`InputValidationError`, keeping its field."""
-    field = getattr(exc, "field", None)
-    message = str(exc)
-    if field and message.startswith(f"{field}: "):
-        message = message[len(field) + 2:]
-    if prefix:
-        field = f"{prefix}.{field}" if field else prefix
-    return InputValidationError(message, field=field)
+def from_core_error(exc: IgbtError, prefix: str = "") -> InputValidationError:
+    """Map a core bad-input error to :class:`InputValidationError`: its ``message``, and its
+    ``field`` (under ``prefix`` if given; ``None`` when the fault is the input as a whole)."""
+    field = ".".join(p for p in (prefix, exc.field) if p) or None
+    return InputValidationError(exc.message, field=field)
 
 
 def _validation_details(exc: RequestValidationError) -> list[dict[str, Any]]:
@@ -158,6 +159,11 @@ async def _on_service_error(request: Request, exc: Exception) -> JSONResponse:
     assert isinstance(exc, ServiceError)
     return JSONResponse(error_body(exc.type, exc.message, exc.field, exc.details),
                         status_code=exc.status_code, headers=exc.headers)
+
+
+async def _on_core_error(request: Request, exc: Exception) -> JSONResponse:
+    assert isinstance(exc, IgbtError)
+    return await _on_service_error(request, from_core_error(exc))
 
 
 async def _on_request_validation(request: Request, exc: Exception) -> JSONResponse:
@@ -187,6 +193,7 @@ async def _on_unhandled(request: Request, exc: Exception) -> JSONResponse:
 
 def install_error_handlers(app: FastAPI) -> None:
     app.add_exception_handler(ServiceError, _on_service_error)
+    app.add_exception_handler(IgbtError, _on_core_error)
     app.add_exception_handler(RequestValidationError, _on_request_validation)
     app.add_exception_handler(StarletteHTTPException, _on_http_exception)
     app.add_exception_handler(Exception, _on_unhandled)

@@ -5,6 +5,8 @@ database and waits. The committer thread takes everything queued, runs each item
 SAVEPOINT of one write transaction (an item that fails — a 4xx — is rolled back alone and its
 error returned to its request), then commits once: one fsync acknowledges the whole group.
 Nothing is acknowledged before that commit, so a 202 still means the data are durable.
+
+The app owns one committer (``app.state.committer``, made by ``create_app``, closed on shutdown).
 """
 
 from __future__ import annotations
@@ -19,41 +21,62 @@ from sqlalchemy.orm import Session, sessionmaker
 
 from .db import write_session
 
-__all__ = ["GroupCommitter", "committer_for"]
+__all__ = ["GroupCommitter"]
 
 T = TypeVar("T")
 MAX_GROUP = 128
-
-_COMMITTERS: dict[int, GroupCommitter] = {}
-_GUARD = threading.Lock()
+Queue = queue.SimpleQueue[tuple[Callable[[Session], Any], Future[Any]] | None]  # None: stop
 
 
 class GroupCommitter:
-    """A daemon thread committing queued work items in groups (one transaction per group)."""
+    """A daemon thread committing queued work items in groups (one transaction per group);
+    started on the first submit after construction or :meth:`close`."""
 
     def __init__(self, writer: sessionmaker[Session]) -> None:
         self.writer = writer
-        self._queue: queue.SimpleQueue[tuple[Callable[[Session], Any], Future[Any]]] = queue.SimpleQueue()
-        self._thread = threading.Thread(target=self._run, name="igbt-group-commit", daemon=True)
-        self._thread.start()
+        self._queue: Queue = queue.SimpleQueue()  # of the running thread
+        self._thread: threading.Thread | None = None
+        self._lock = threading.Lock()
         self.groups = 0
         self.items = 0
 
     def submit(self, work: Callable[[Session], T], timeout: float = 60.0) -> T:
         """Run ``work(session)`` in the next group; returns its result once committed."""
         fut: Future[T] = Future()
-        self._queue.put((work, fut))
+        with self._lock:
+            if self._thread is None:
+                self._queue = queue.SimpleQueue()
+                self._thread = threading.Thread(target=self._run, args=(self._queue,), name="igbt-group-commit",
+                                                daemon=True)
+                self._thread.start()
+            self._queue.put((work, fut))
         return fut.result(timeout=timeout)
 
-    def _run(self) -> None:
-        while True:
-            batch = [self._queue.get()]
+    def close(self, timeout: float = 10.0) -> None:
+        """Commit what is queued, then end the thread (a later submit starts a new one)."""
+        with self._lock:
+            thread, self._thread = self._thread, None
+            if thread is not None:
+                self._queue.put(None)
+        if thread is not None:
+            thread.join(timeout)
+
+    def _run(self, items: Queue) -> None:
+        while (first := items.get()) is not None:
+            batch = [first]
+            closing = False
             while len(batch) < MAX_GROUP:
                 try:
-                    batch.append(self._queue.get_nowait())
+                    item = items.get_nowait()
                 except queue.Empty:
                     break
+                if item is None:
+                    closing = True
+                    break
+                batch.append(item)
             self._commit(batch)
+            if closing:
+                return
 
     def _commit(self, batch: list[tuple[Callable[[Session], Any], Future[Any]]]) -> None:
         results: list[tuple[bool, Any]] = []
@@ -76,12 +99,3 @@ class GroupCommitter:
                 fut.set_result(value)
             else:
                 fut.set_exception(value)
-
-
-def committer_for(writer: sessionmaker[Session]) -> GroupCommitter:
-    """The committer of this session factory (one per database and process)."""
-    with _GUARD:
-        c = _COMMITTERS.get(id(writer))
-        if c is None:
-            c = _COMMITTERS[id(writer)] = GroupCommitter(writer)
-        return c

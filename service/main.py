@@ -11,14 +11,17 @@ from fastapi import FastAPI
 from . import jobs
 from .admin import ensure_study
 from .changes import ChangeFeed, PgListener
-from .compute import ComputeExecutor, default_config
+from .compute import default_config
 from .db import is_sqlite, make_engine, make_sessionmaker, run_migrations
 from .errors import install_error_handlers
+from .executor import ComputeExecutor
+from .ingest import GroupCommitter
 from .logs import configure_logging
 from .metrics import Metrics
 from .middleware import BodyLimitMiddleware, RequestLogMiddleware
 from .routes import diagnostics, estimate, experiments, health, measurements, model, study
 from .settings import Settings, is_loopback
+from .validation import ModelCache
 from .worker import Worker
 
 __all__ = ["create_app", "run_server"]
@@ -84,6 +87,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                 w.stop()
             app.state.workers, app.state.worker = [], None
             app.state.predictor.shutdown()
+            app.state.committer.close()
             engine.dispose()
 
     app = FastAPI(title="igbt", version="0.1.0", description=DESCRIPTION, openapi_tags=TAGS, lifespan=lifespan)
@@ -95,7 +99,11 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.state.worker = None
     app.state.workers = []
     app.state.changes = ChangeFeed()
+    # what the app owns (no module-level registries): the predictor's compute process, the group
+    # committer of measurement ingest, and the cache of parsed specs
     app.state.predictor = ComputeExecutor(settings.compute_isolation)
+    app.state.committer = GroupCommitter(write_sessions)
+    app.state.models = ModelCache()
     app.state.default_study_id = (
         ensure_study(write_sessions, settings.default_study_name, default_config()) if settings.no_auth else None
     )

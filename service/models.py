@@ -52,7 +52,8 @@ class Study(Base):
 
     id: Mapped[str] = mapped_column(String(32), primary_key=True)
     name: Mapped[str] = mapped_column(String(200), unique=True)
-    config: Mapped[dict[str, Any]] = mapped_column(JSONType)  # StudyConfig.to_json()
+    # StudyConfig.to_json(include_model=False): the settings; the model is in model_versions
+    config: Mapped[dict[str, Any]] = mapped_column(JSONType)
     revision: Mapped[int] = mapped_column(Integer, default=0)  # data revision
     model_version: Mapped[int] = mapped_column(Integer, default=1)  # current model version
     created_at: Mapped[datetime] = mapped_column(Timestamp, default=utcnow)

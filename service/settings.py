@@ -5,7 +5,7 @@ from __future__ import annotations
 import ipaddress
 from typing import Annotated, Literal
 
-from pydantic import Field, model_validator
+from pydantic import Field, field_validator, model_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 __all__ = ["Settings", "is_loopback"]
@@ -53,6 +53,9 @@ class Settings(BaseSettings):
     job_retry_backoff_seconds: Annotated[float, Field(ge=0)] = 2.0
     job_timeout_seconds: Annotated[float, Field(gt=0)] = 3600.0
     predict_timeout_seconds: Annotated[float, Field(gt=0)] = 60.0
+    # workers screen on this Dask cluster ("tcp://host:8786", or "local": a loopback LocalCluster);
+    # unset: in their compute process. The client is made and kept by each worker's compute process.
+    dask_scheduler: str | None = None
 
     idempotency_ttl_hours: Annotated[float, Field(gt=0)] = 168.0  # Idempotency-Key records kept this long
     maintenance_interval_seconds: Annotated[float, Field(gt=0)] = 300.0  # workers purge expired records
@@ -60,6 +63,15 @@ class Settings(BaseSettings):
     long_poll_interval_seconds: Annotated[float, Field(gt=0)] = 0.2
     log_level: str = "INFO"
     run_migrations: bool = True
+
+    @field_validator("dask_scheduler")
+    @classmethod
+    def _scheduler_address(cls, value: str | None) -> str | None:
+        if not value:  # unset, or an empty environment variable (docker-compose's default)
+            return None
+        if value != "local" and not value.startswith("tcp://"):
+            raise ValueError(f"dask_scheduler must be 'local' or 'tcp://host:port', not {value!r}")
+        return value
 
     @model_validator(mode="after")
     def _no_auth_only_on_loopback(self) -> Settings:

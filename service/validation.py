@@ -1,4 +1,8 @@
-"""Checks of experiments and inputs against the study's model (before anything is stored)."""
+"""Checks of experiments and inputs against the study's model (before anything is stored).
+
+Parsing a spec and building its symbolic system is the slow part; a :class:`ModelCache` (one per
+app: ``app.state.models``) keeps the last few by content hash.
+"""
 
 from __future__ import annotations
 
@@ -14,35 +18,42 @@ from igbt_core.simulate.initial_states import extend_experiments
 
 from .errors import ImmutablePastError, from_core_error
 
-__all__ = ["check_past_unchanged", "model_for", "validate_experiment"]
+__all__ = ["ModelCache", "check_past_unchanged", "validate_experiment"]
 
 Pieces = Sequence[Sequence[float]]
 
-_cache: dict[str, tuple[ModelSpec, SymbolicSystem]] = {}
-_cache_lock = threading.Lock()
 
+class ModelCache:
+    """Parsed specs and their symbolic systems by content hash (at most ``size``; thread-safe)."""
 
-def model_for(spec_json: Mapping[str, Any]) -> tuple[ModelSpec, SymbolicSystem]:
-    """The parsed spec and its symbolic system, cached by content hash."""
-    spec = ModelSpec.from_json(dict(spec_json))
-    key = spec.content_hash()
-    with _cache_lock:
-        hit = _cache.get(key)
-    if hit is not None:
+    def __init__(self, size: int = 64) -> None:
+        self.size = size
+        self._entries: dict[str, tuple[ModelSpec, SymbolicSystem]] = {}
+        self._lock = threading.Lock()
+
+    def get(self, spec_json: Mapping[str, Any]) -> tuple[ModelSpec, SymbolicSystem]:
+        """The parsed spec and its symbolic system (``SpecError`` for an invalid spec)."""
+        spec = ModelSpec.from_json(dict(spec_json))
+        key = spec.content_hash()
+        with self._lock:
+            hit = self._entries.get(key)
+        if hit is not None:
+            return hit
+        hit = (spec, spec.to_symbolic())
+        with self._lock:
+            if len(self._entries) >= self.size:
+                self._entries.clear()
+            self._entries[key] = hit
         return hit
-    hit = (spec, spec.to_symbolic())
-    with _cache_lock:
-        if len(_cache) > 64:
-            _cache.clear()
-        _cache[key] = hit
-    return hit
 
 
-def validate_experiment(spec_json: Mapping[str, Any], data: Mapping[str, Any]) -> Experiment:
+def validate_experiment(spec_json: Mapping[str, Any], data: Mapping[str, Any], *,
+                        models: ModelCache | None = None) -> Experiment:
     """An ``igbt_core`` Experiment from ``data``, checked against the model (states, inputs,
     constants); raises ``InputValidationError`` naming the field. States added by effects (``lag``'s
-    ``a_X``) may be omitted: their default initial value comes from the spec."""
-    spec, system = model_for(spec_json)
+    ``a_X``) may be omitted: their default initial value comes from the spec. ``models``: the
+    app's cache of parsed specs (``None``: parse here)."""
+    spec, system = (models if models is not None else ModelCache(size=1)).get(spec_json)
     try:
         exp = Experiment(
             id=data["id"], role=data["role"], initial_state=dict(data["initial_state"]), t_end=float(data["t_end"]),

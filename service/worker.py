@@ -6,6 +6,11 @@ claiming transaction; reading the job's data, the compute and storing the result
 compute child process (:func:`execute_job`), so none of that work — ORM rows, megabytes of
 screening cache, the estimate's JSON — holds the GIL of the API process serving requests.
 
+The job's data become one typed input (``service.compute.ReidentifyInput`` / ``DiagnoseInput``):
+ORM rows are turned into core ``Experiment`` and ``Measurement`` objects once, there. The compute
+process's resources (its database sessions, the Dask client of ``Settings.dask_scheduler``) are
+its :class:`~service.executor.ComputeContext`, handed to every job.
+
 Run it in the API process (``Settings.inprocess_worker``) or as its own process
 (``python -m service.worker``, ``run_worker(settings)``); any number of workers may share one
 database.
@@ -20,7 +25,7 @@ import socket
 import threading
 import time
 import uuid
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from concurrent.futures import TimeoutError as FutureTimeout
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
@@ -28,12 +33,17 @@ from datetime import timedelta
 from typing import Any
 
 from sqlalchemy import Engine
-from sqlalchemy.orm import Session, sessionmaker
+from sqlalchemy.orm import Session
 
-from . import jobs, store
+from igbt_core.estimation.problem import Measurement
+from igbt_core.models import ModelSpec
+from igbt_core.simulate import Experiment
+
+from . import jobs, models, store
 from .changes import notify_in_transaction
-from .compute import ComputeExecutor, online_available, run_diagnose, run_reidentify
+from .compute import DiagnoseInput, JobInput, ReidentifyInput, run, study_config
 from .db import make_engine, make_sessionmaker, read_session, run_migrations, write_session
+from .executor import ComputeContext, ComputeExecutor
 from .logs import configure_logging
 from .metrics import Metrics
 from .models import utcnow
@@ -43,7 +53,8 @@ __all__ = ["Worker", "run_worker"]
 
 log = logging.getLogger("igbt.worker")
 
-Compute = Callable[..., tuple[dict[str, Any], bytes]]
+Reidentify = Callable[[ReidentifyInput], tuple[dict[str, Any], bytes]]
+Diagnose = Callable[[DiagnoseInput], dict[str, Any]]
 
 
 @dataclass(frozen=True)
@@ -59,39 +70,30 @@ class JobPlan:
 
 
 # ------------------------------------------------------------------ the job, in the compute process
-_SESSIONS: dict[str, tuple[sessionmaker[Session], sessionmaker[Session]]] = {}
-_SESSIONS_GUARD = threading.Lock()
+def core_experiment(row: models.Experiment) -> Experiment:
+    """The stored experiment as the core's ``Experiment`` (the one conversion on the job path)."""
+    return Experiment(
+        id=row.exp_id, role=row.role, initial_state=dict(row.initial_state), t_end=float(row.t_end),
+        t_out=tuple(float(t) for t in row.t_out), inputs={k: [list(p) for p in v] for k, v in row.inputs.items()},
+        constants=dict(row.constants), t0=float(row.t0),
+    )
 
 
-def _sessions(database: str | tuple[sessionmaker[Session], sessionmaker[Session]]
-              ) -> tuple[sessionmaker[Session], sessionmaker[Session]]:
-    """(read, write) session factories: given (thread isolation), or one engine per database URL
-    and process (the compute child)."""
-    if not isinstance(database, str):
-        return database
-    with _SESSIONS_GUARD:
-        if database not in _SESSIONS:
-            _SESSIONS[database] = make_sessionmaker(make_engine(database))
-        return _SESSIONS[database]
+def _measurements(rows: Sequence[tuple[Any, ...]]) -> tuple[Measurement, ...]:
+    """``store.study_measurements`` rows ``(exp_id, t, output, value, sigma)`` as core measurements."""
+    return tuple(Measurement(experiment_id=r[0], t=float(r[1]), output=r[2], value=float(r[3]),
+                             sigma=None if r[4] is None else float(r[4])) for r in rows)
 
 
-def _experiments(session: Session, study_id: str) -> list[dict[str, Any]]:
-    return [
-        {"id": e.exp_id, "role": e.role, "initial_state": e.initial_state, "inputs": e.inputs,
-         "constants": e.constants, "t0": e.t0, "t_end": e.t_end, "t_out": e.t_out}
-        for e in store.list_experiments(session, study_id)
-    ]
-
-
-def _job_args(session: Session, plan: JobPlan) -> tuple[Any, ...] | None:
-    """The compute's arguments for ``plan``, read in one snapshot; ``None``: nothing to do."""
+def job_input(session: Session, plan: JobPlan) -> JobInput | None:
+    """The typed input of ``plan``, read in one snapshot; ``None``: nothing to do."""
     study = store.get_study(session, plan.study_id)
     mv = store.get_model_version(session, plan.study_id, plan.model_version)
     if study is None or mv is None:
         return None
-    config, spec = dict(study.config), dict(mv.spec)
-    exps = _experiments(session, plan.study_id)
-    meas = store.study_measurements(session, plan.study_id, max_revision=plan.revision)
+    config = study_config(study.config, ModelSpec.from_json(dict(mv.spec)), model_version=plan.model_version)
+    exps = tuple(core_experiment(e) for e in store.list_experiments(session, plan.study_id))
+    meas = _measurements(store.study_measurements(session, plan.study_id, max_revision=plan.revision))
     if plan.kind == jobs.DIAGNOSE:
         est = store.get_estimate(session, plan.study_id, plan.model_version, plan.revision)
         if est is None:
@@ -99,30 +101,41 @@ def _job_args(session: Session, plan: JobPlan) -> tuple[Any, ...] | None:
         body = est.body if isinstance(est.body, dict) else {}
         params = {n: (p.get("value") if isinstance(p, dict) else None)
                   for n, p in (body.get("parameters") or {}).items()}
-        return config, spec, exps, meas, params, [int(config.get("seed", 0) or 0), int(plan.revision)]
+        return DiagnoseInput(config, exps, meas, params, seed=(config.seed, int(plan.revision)))
     state = store.get_online_state(session, plan.study_id, plan.model_version)
-    return config, spec, exps, meas, state.data if state else None
+    return ReidentifyInput(config, exps, meas, state.data if state else None)
 
 
-def execute_job(database: str | tuple[sessionmaker[Session], sessionmaker[Session]], job: jobs.ClaimedJob,
-                plan: JobPlan, compute: Compute, diagnose: Callable[..., dict[str, Any]]) -> str:
+def _compute(context: ComputeContext, job_input: JobInput, compute: Reidentify | None,
+             diagnose: Diagnose | None) -> Any:
+    """The injected compute for the input's kind if there is one, else :func:`service.compute.run`
+    (re-identification on the context's Dask client, if any)."""
+    seam: Callable[[Any], Any] | None = diagnose if isinstance(job_input, DiagnoseInput) else compute
+    if seam is not None:
+        return seam(job_input)
+    distributed = context.distributed if isinstance(job_input, ReidentifyInput) else None
+    return run(job_input, distributed=distributed)
+
+
+def execute_job(context: ComputeContext, job: jobs.ClaimedJob, plan: JobPlan, compute: Reidentify | None = None,
+                diagnose: Diagnose | None = None) -> str:
     """Run one claimed job where the compute runs: read its data, compute, store the result
     (fenced by the claim: a lost claim stores nothing). Returns the outcome (``ok``,
     ``insufficient_data``, ``failed``, ``lost``, ``nothing to do``); exceptions of the compute
     propagate (the worker records the failure and retries)."""
-    read, write = _sessions(database)
+    read, write = context.sessions
     with read_session(read) as session:
-        args = _job_args(session, plan)
-    if args is None:
+        job_in = job_input(session, plan)
+    if job_in is None:
         with write_session(write) as session:
             jobs.complete(session, job, plan.revision)
             notify_in_transaction(session, plan.study_id)
         return "nothing to do"
-    if plan.kind == jobs.DIAGNOSE:
-        report = diagnose(*args)
-        status, body, state = "ok", report, None
+    result = _compute(context, job_in, compute, diagnose)
+    if isinstance(job_in, DiagnoseInput):
+        status, body, state = "ok", result, None
     else:
-        body, state = compute(*args)
+        body, state = result
         status = body.get("status", "ok")
         if status not in ("ok", "insufficient_data"):
             status = "failed"
@@ -144,27 +157,28 @@ def execute_job(database: str | tuple[sessionmaker[Session], sessionmaker[Sessio
 
 
 class Worker:
-    """Claims and runs jobs. ``compute`` defaults to :func:`service.compute.run_reidentify` and
-    ``diagnose`` to :func:`service.compute.run_diagnose` (injection seams: tests pass callables
-    to exercise the queue mechanics)."""
+    """Claims and runs jobs. The compute is :func:`service.compute.run` unless ``compute`` (for a
+    ``ReidentifyInput``) or ``diagnose`` (for a ``DiagnoseInput``) is given (injection seams: tests
+    pass callables to exercise the queue mechanics). The worker owns its compute executor and, in
+    it, the compute context (sessions, the Dask client of ``settings.dask_scheduler``)."""
 
-    def __init__(self, settings: Settings, *, engine: Engine | None = None, compute: Compute | None = None,
+    def __init__(self, settings: Settings, *, engine: Engine | None = None, compute: Reidentify | None = None,
                  metrics: Metrics | None = None, worker_id: str | None = None,
-                 executor: ComputeExecutor | None = None, diagnose: Callable[..., dict[str, Any]] | None = None,
+                 executor: ComputeExecutor | None = None, diagnose: Diagnose | None = None,
                  on_change: Callable[[str], None] | None = None, kinds: tuple[str, ...] | None = None) -> None:
         self.settings = settings
         self.engine = engine or make_engine(settings.database_url)
         self._read, self._write = make_sessionmaker(self.engine)
-        self.compute: Compute = compute or run_reidentify
-        self.diagnose: Callable[..., dict[str, Any]] = diagnose or run_diagnose
-        self._default_compute = compute is None
+        self.compute = compute
+        self.diagnose = diagnose
         self.metrics = metrics
         self.worker_id = worker_id or f"{socket.gethostname()}:{os.getpid()}:{uuid.uuid4().hex[:6]}"
-        self.executor = executor or ComputeExecutor(settings.compute_isolation, nice=settings.compute_nice)
+        self.executor = executor or ComputeExecutor(
+            settings.compute_isolation, nice=settings.compute_nice, database_url=settings.database_url,
+            dask_scheduler=settings.dask_scheduler, sessions=(self._read, self._write))
         self._stop = threading.Event()
         self._wake = threading.Event()
         self._thread: threading.Thread | None = None
-        self._warned = False
         self._lost: set[int] = set()
         self._last_beat: dict[int, float] = {}
         self._on_change = on_change  # the app's ChangeFeed.notify for an in-process worker
@@ -227,10 +241,6 @@ class Worker:
             log.info("expired idempotency records purged", extra={"count": n})
         return n
 
-    @property
-    def compute_available(self) -> bool:
-        return not self._default_compute or online_available()
-
     # ---------------------------------------------------------------------------------- a job
     def run_once(self) -> bool:
         """Recover stale claims, then claim and run one job. ``True`` if a job was run."""
@@ -240,11 +250,6 @@ class Worker:
         if stale:
             self.recover_stale()
         elif not queued:
-            return False
-        if not self.compute_available:
-            if not self._warned:
-                log.error("igbt_core.estimation.online is not available; jobs stay queued until a worker with it runs")
-                self._warned = True
             return False
         with write_session(self._write) as session:
             job = jobs.claim(session, self.worker_id, kinds=self.kinds)
@@ -325,8 +330,7 @@ class Worker:
     def _supervise(self, job: jobs.ClaimedJob, plan: JobPlan) -> Any:
         """Run the job in the compute process; heartbeat while it runs. ``None`` if the claim was
         lost or we stop."""
-        database: Any = (self._read, self._write) if self.executor.isolation == "thread" else self.settings.database_url
-        future = self.executor.submit(execute_job, database, job, plan, self.compute, self.diagnose)
+        future = self.executor.submit_with_context(execute_job, job, plan, self.compute, self.diagnose)
         deadline = time.monotonic() + self.settings.job_timeout_seconds
         while True:
             try:

@@ -11,13 +11,13 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
+from igbt_core.engine import ExecutionReport, execute
 from igbt_core.estimation.problem import Problem
 from igbt_core.estimation.sampling import latin_hypercube_log10
 from igbt_core.estimation.state_format import (
@@ -29,13 +29,12 @@ from igbt_core.estimation.state_format import (
     unpack,
 )
 from igbt_core.estimation.tightening import TightenedBox, ig_tightening, joint_elites, joint_tightening, output_elites
+from igbt_core.models.spec import ModelSpec
 from igbt_core.simulate.batch import SimOptions, compile_model, simulate
 from igbt_core.simulate.codegen import CompiledModel
 from igbt_core.simulate.experiment import Experiment
 
-__all__ = ["ScreeningCache", "Ranking", "screen", "tighten", "experiment_signature"]
-
-_dask_clients: dict[str, Any] = {}  # IGBT_DASK_SCHEDULER address -> distributed.Client
+__all__ = ["ScreeningCache", "Ranking", "screen", "screen_distributed", "tighten", "experiment_signature"]
 
 
 def experiment_signature(experiment: Experiment) -> str:
@@ -103,11 +102,15 @@ class ScreeningCache:
         constants: dict[str, float] | None = None,
         options: SimOptions | None = None,
         force: bool = False,
-        spec: Any = None,
+        spec: ModelSpec | None = None,
+        distributed: Any = None,
     ) -> bool:
         """(Re)simulate one experiment if it is new, its inputs changed or its grid grew.
 
-        Returns True when a simulation ran. Other experiments are untouched.
+        ``distributed``: a ``distributed.Client``; with it (and ``spec``, the model ``model`` was
+        compiled from, and default ``options``) the samples are simulated in chunks on its cluster
+        (:func:`screen_distributed`, the same numbers as one local batch). Returns True when a
+        simulation ran. Other experiments are untouched.
         """
         if model.key != self.model_key:
             raise ValueError("the cache belongs to another model; build a new one")
@@ -119,14 +122,9 @@ class ScreeningCache:
                 return False
             grid = np.union1d(grid, known)
         exp = experiment.with_t_out(grid.tolist())
-        scheduler = os.environ.get("IGBT_DASK_SCHEDULER")
-        if scheduler and spec is not None and options is None:
-            # offload: chunks of samples on the Dask cluster; identical numbers to one local batch
-            from igbt_core.engine import dask_client, screen_distributed
-
-            client = _dask_clients.get(scheduler) or _dask_clients.setdefault(scheduler, dask_client(scheduler))
-            n_workers = max(len(client.scheduler_info().get("workers", {})), 1)
-            y, status = screen_distributed(spec, [exp], self.samples, chunks=2 * n_workers, client=client)
+        if distributed is not None and spec is not None and options is None:
+            n_workers = max(len(distributed.scheduler_info().get("workers", {})), 1)
+            y, status = screen_distributed(spec, [exp], self.samples, chunks=2 * n_workers, client=distributed)
         else:
             res = simulate(model, self.samples, [exp], options=options, constants=constants)
             y, status = res.y, res.status
@@ -257,6 +255,45 @@ def screen(
     )
     problem.counter.state_sims += n_sim
     return cache, cache.rank(problem)
+
+
+def _simulate_chunk(
+    task: tuple[ModelSpec, list[Experiment], np.ndarray],
+) -> tuple[np.ndarray, np.ndarray]:
+    """Worker side: simulate one chunk of samples on the experiments (outputs, statuses)."""
+    spec, experiments, samples = task
+    res = simulate(spec, samples, experiments)
+    return res.y, res.status
+
+
+def screen_distributed(
+    spec: ModelSpec,
+    experiments: Sequence[Experiment],
+    samples: np.ndarray,
+    *,
+    chunks: int,
+    scheduler: str | None = None,
+    workers: int = 2,
+    client: Any = None,
+    report: ExecutionReport | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Simulate ``samples`` (n, np) in ``chunks`` pieces across workers (``igbt_core.engine.execute``:
+    ``client`` a ``distributed.Client``, or ``scheduler``); ``(y, status)`` identical to one batch.
+    The spec and experiments travel to the workers as the objects they are (pickled)."""
+    parts = np.array_split(np.asarray(samples, dtype=float), chunks)
+    tasks = [(spec, list(experiments), p) for p in parts if len(p)]
+    results: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+    for i, r in execute(_simulate_chunk, tasks, scheduler=scheduler, workers=workers, client=client, report=report):
+        results[i] = r
+    maxout = max(r[0].shape[2] for r in results.values())
+    ys = []
+    for i in range(len(tasks)):
+        y = results[i][0]
+        if y.shape[2] < maxout:
+            pad = np.full((*y.shape[:2], maxout - y.shape[2], y.shape[3]), np.nan)
+            y = np.concatenate([y, pad], axis=2)
+        ys.append(y)
+    return np.concatenate(ys), np.concatenate([results[i][1] for i in range(len(tasks))])
 
 
 def tighten(

@@ -5,16 +5,19 @@ from __future__ import annotations
 import asyncio
 import logging
 import time
-from typing import Annotated, Any
+from typing import Annotated
 
 from fastapi import APIRouter, Query, Request
 from fastapi.concurrency import run_in_threadpool
 
+from igbt_core.errors import IgbtError
+
 from .. import store
-from ..compute import ComputeUnavailableError, online_available, run_predict
+from ..compute import PredictInput, run_predict, study_config
 from ..db import read_session
 from ..deps import PredictorDep, ReadAuth, SettingsDep
-from ..errors import ComputeTimeoutError, InputValidationError, NoEstimateError, UnavailableError, error_responses
+from ..errors import ComputeTimeoutError, InputValidationError, NoEstimateError, error_responses
+from ..estimates import prediction_inputs
 from ..schemas import EstimatePublic, JobPublic, PredictPublic, PredictRequest
 from ..validation import check_past_unchanged, validate_experiment
 from ._common import change_version, experiment_or_404, spec_of, wait_for_change
@@ -62,7 +65,9 @@ async def get_estimate(request: Request, principal: ReadAuth, settings: Settings
         await wait_for_change(request, principal.study_id, since, deadline)
 
 
-def _predict_args(request: Request, study_id: str, experiment_id: str, body: PredictRequest) -> tuple[Any, ...]:
+def _predict_input(request: Request, study_id: str, experiment_id: str,
+                   body: PredictRequest) -> tuple[PredictInput, int, int]:
+    """The prediction's input, the estimate revision and the model version, read in one snapshot."""
     with read_session(request.app.state.read_sessions) as session:
         study = store.get_study(session, study_id)
         assert study is not None
@@ -79,10 +84,15 @@ def _predict_args(request: Request, study_id: str, experiment_id: str, body: Pre
         spec = spec_of(session, study)
         data = {"id": exp.exp_id, "role": exp.role, "initial_state": exp.initial_state, "inputs": inputs,
                 "constants": exp.constants, "t0": exp.t0, "t_end": t_end, "t_out": exp.t_out}
-        validate_experiment(spec, data)
+        models = request.app.state.models
+        experiment = validate_experiment(spec, data, models=models)
         if body.t_grid is not None and any(t < exp.t0 for t in body.t_grid):
             raise InputValidationError(f"times must be ≥ t0={exp.t0:g}", field="t_grid")
-        return dict(study.config), spec, dict(est.body), data, body.t_grid, est.revision, study.model_version
+        config = study_config(study.config, models.get(spec)[0], model_version=study.model_version)
+        parameters, cov = prediction_inputs(est.body if isinstance(est.body, dict) else {},
+                                            config.model.parameter_names)
+        job = PredictInput(config, parameters, cov, experiment, None if body.t_grid is None else tuple(body.t_grid))
+        return job, est.revision, study.model_version
 
 
 @router.post("/experiments/{experiment_id}/predict", response_model=PredictPublic,
@@ -91,19 +101,17 @@ async def predict(experiment_id: str, body: PredictRequest, request: Request, pr
                   settings: SettingsDep, predictor: PredictorDep) -> PredictPublic:
     """Predicted trajectories with bands for hypothetical future inputs (the past stays as measured),
     from the latest ``ok`` estimate."""
-    config, spec, est, data, t_grid, revision, model_version = await run_in_threadpool(
-        _predict_args, request, principal.study_id, experiment_id, body)
-    if not online_available():
-        raise UnavailableError("the compute engine (igbt_core.estimation.online) is not installed on this server")
-    future = predictor.submit(run_predict, config, spec, est, data, t_grid)
+    job, revision, model_version = await run_in_threadpool(
+        _predict_input, request, principal.study_id, experiment_id, body)
+    future = predictor.submit(run_predict, job)
     try:
         traj = await asyncio.wait_for(asyncio.wrap_future(future), settings.predict_timeout_seconds)
     except TimeoutError:
         predictor.reset()
         raise ComputeTimeoutError(f"prediction took longer than {settings.predict_timeout_seconds:g} s") from None
-    except ComputeUnavailableError as exc:
-        raise UnavailableError(str(exc)) from None
-    except ValueError as exc:
+    except IgbtError:
+        raise  # the app's handler maps it (422, its field)
+    except ValueError as exc:  # the estimate cannot be used for a prediction (e.g. no parameter values)
         raise InputValidationError(str(exc), field=getattr(exc, "field", None)) from None
     return PredictPublic(experiment_id=experiment_id, estimate_revision=revision, model_version=model_version,
-                         t_end=data["t_end"], trajectories={experiment_id: traj})
+                         t_end=job.experiment.t_end, trajectories={experiment_id: traj})

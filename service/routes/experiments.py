@@ -8,7 +8,7 @@ from fastapi import APIRouter, Request, Response, status
 
 from .. import jobs, store
 from ..db import write_session
-from ..deps import ReadAuth, SessionDep, SettingsDep, WriteAuth, WriterDep
+from ..deps import ModelsDep, ReadAuth, SessionDep, SettingsDep, WriteAuth, WriterDep
 from ..errors import AlreadyExistsError, ImmutablePastError, InputValidationError, error_responses
 from ..models import Experiment, utcnow
 from ..schemas import (
@@ -36,7 +36,7 @@ def _fields(body: ExperimentCreate | ExperimentUpdate, exp_id: str) -> dict[str,
 @router.post("", status_code=status.HTTP_201_CREATED, response_model=ExperimentPublic,
              responses=error_responses(400, 401, 403, 409, 413, 422))
 def create_experiment(body: ExperimentCreate, principal: WriteAuth, writer: WriterDep, settings: SettingsDep,
-                      request: Request, response: Response) -> ExperimentPublic:
+                      models: ModelsDep, request: Request, response: Response) -> ExperimentPublic:
     """Create a cultivation (data revision +1)."""
     data = _fields(body, body.id)
     with write_session(writer) as session:
@@ -46,7 +46,7 @@ def create_experiment(body: ExperimentCreate, principal: WriteAuth, writer: Writ
         if store.count_experiments(session, study.id) >= settings.max_experiments_per_study:
             raise InputValidationError(f"a study holds at most {settings.max_experiments_per_study} experiments",
                                    field="id")
-        validate_experiment(spec_of(session, study), data)
+        validate_experiment(spec_of(session, study), data, models=models)
         revision = store.bump_revision(session, study)
         exp = Experiment(study_id=study.id, exp_id=body.id, role=body.role, initial_state=data["initial_state"],
                          inputs=data["inputs"], constants=data["constants"], t0=body.t0, t_end=body.t_end,
@@ -73,7 +73,7 @@ def read_experiment(experiment_id: str, principal: ReadAuth, session: SessionDep
 @router.put("/{experiment_id}", response_model=ExperimentPublic,
             responses=error_responses(400, 401, 403, 404, 409, 413, 422))
 def replace_experiment(experiment_id: str, body: ExperimentUpdate, principal: WriteAuth, writer: WriterDep,
-                       request: Request) -> ExperimentPublic:
+                       models: ModelsDep, request: Request) -> ExperimentPublic:
     """Replace an experiment. Once it has measurements, ``initial_state``, ``constants`` and ``t0``
     are fixed and inputs before the latest measurement time cannot change (409 ``immutable_past``)."""
     if body.id is not None and body.id != experiment_id:
@@ -88,7 +88,7 @@ def replace_experiment(experiment_id: str, body: ExperimentUpdate, principal: Wr
                 if data[name] != getattr(exp, name):
                     raise ImmutablePastError(f"{name} cannot change once the experiment has measurements", field=name)
             check_past_unchanged(exp.inputs, data["inputs"], t_latest, exp.t0)
-        validate_experiment(spec_of(session, study), data)
+        validate_experiment(spec_of(session, study), data, models=models)
         revision = store.bump_revision(session, study)
         inputs_changed = data["inputs"] != exp.inputs
         for name in ("role", "initial_state", "inputs", "constants", "t0", "t_end", "t_out", "description"):
@@ -114,7 +114,7 @@ def read_inputs(experiment_id: str, principal: ReadAuth, session: SessionDep) ->
 @router.put("/{experiment_id}/inputs", response_model=ExperimentPublic,
             responses=error_responses(400, 401, 403, 404, 409, 413, 422))
 def update_inputs(experiment_id: str, body: InputsUpdate, principal: WriteAuth, writer: WriterDep,
-                  request: Request) -> ExperimentPublic:
+                  models: ModelsDep, request: Request) -> ExperimentPublic:
     """Change FUTURE inputs (adaptive design). Inputs named in the body are replaced, others kept;
     pieces before the latest measurement time must stay as they are (409 ``immutable_past``)."""
     with write_session(writer) as session:
@@ -126,7 +126,7 @@ def update_inputs(experiment_id: str, body: InputsUpdate, principal: WriteAuth, 
         t_end = body.t_end if body.t_end is not None else exp.t_end
         data = {"id": exp.exp_id, "role": exp.role, "initial_state": exp.initial_state, "inputs": new_inputs,
                 "constants": exp.constants, "t0": exp.t0, "t_end": t_end, "t_out": exp.t_out}
-        validate_experiment(spec_of(session, study), data)
+        validate_experiment(spec_of(session, study), data, models=models)
         if new_inputs != exp.inputs or t_end != exp.t_end:
             revision = store.bump_revision(session, study)
             changed = new_inputs != exp.inputs

@@ -10,7 +10,6 @@ from fastapi.responses import JSONResponse
 from sqlalchemy import text
 
 from .. import store
-from ..compute import online_available
 from ..db import read_session
 from ..metrics import CONTENT_TYPE
 from ..schemas import HealthPublic, ReadyPublic
@@ -32,7 +31,7 @@ def _check_db(request: Request) -> int:
 @router.get("/readyz", response_model=ReadyPublic,
             responses={503: {"model": ReadyPublic, "description": "database unreachable"}})
 async def readyz(request: Request) -> JSONResponse:
-    compute = "available" if online_available() else "unavailable"
+    compute = "available"  # igbt_core.estimation.online is a plain dependency: the app does not start without it
     try:
         await run_in_threadpool(_check_db, request)
     except Exception:

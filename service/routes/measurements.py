@@ -12,9 +12,8 @@ from fastapi.responses import JSONResponse
 from sqlalchemy.orm import Session
 
 from .. import jobs, store
-from ..deps import MetricsDep, ReadAuth, SessionDep, SettingsDep, WriteAuth, WriterDep
+from ..deps import CommitterDep, MetricsDep, ReadAuth, SessionDep, SettingsDep, WriteAuth
 from ..errors import IdempotencyConflictError, InputValidationError, PayloadTooLargeError, error_responses
-from ..ingest import committer_for
 from ..schemas import MeasurementPublic, MeasurementsAccepted, MeasurementsCreate, MeasurementsPublic
 from ._common import experiment_or_404, spec_of, wake_worker
 
@@ -32,7 +31,7 @@ def _fingerprint(experiment_id: str, body: MeasurementsCreate) -> str:
 
 @router.post("/{experiment_id}/measurements", status_code=status.HTTP_202_ACCEPTED,
              response_model=MeasurementsAccepted, responses=error_responses(400, 401, 403, 404, 409, 413, 422))
-def post_measurements(experiment_id: str, body: MeasurementsCreate, principal: WriteAuth, writer: WriterDep,
+def post_measurements(experiment_id: str, body: MeasurementsCreate, principal: WriteAuth, committer: CommitterDep,
                       settings: SettingsDep, metrics: MetricsDep, request: Request,
                       idempotency_key: IdempotencyKey = None) -> JSONResponse:
     """Append measurements. Answers 202 only after they are committed. Identical measurements
@@ -83,7 +82,7 @@ def post_measurements(experiment_id: str, body: MeasurementsCreate, principal: W
         return answer, 202, {}, len(rows)
 
     # durable before the answer: the group's single commit (one fsync) covers this request
-    answer, code, headers, n_new = committer_for(writer).submit(work)
+    answer, code, headers, n_new = committer.submit(work)
     if headers:
         return JSONResponse(answer, status_code=code, headers=headers)
     metrics.ingest_seconds.observe(time.perf_counter() - started)

@@ -27,7 +27,7 @@ from ..schemas import (
     VersionError,
     VersionParameter,
 )
-from ..validation import model_for, validate_experiment
+from ..validation import validate_experiment
 from ._common import wake_worker
 
 router = APIRouter(prefix="/model", tags=["model"], responses=error_responses(422))
@@ -156,7 +156,7 @@ def add_effect(body: EffectRequest, principal: WriteAuth, writer: WriterDep, set
         new_json = new_spec.to_json()
         if len(json.dumps(new_json).encode()) > settings.max_spec_bytes:
             raise InputValidationError(f"the new spec is larger than {settings.max_spec_bytes} bytes", field="body")
-        model_for(new_json)  # parse and build the symbolic system outside the lock (cached)
+        request.app.state.models.get(new_json)  # parse and build the symbolic system outside the lock (cached)
         with write_session(writer) as session:
             study = store.lock_study(session, principal.study_id)
             if study.model_version != base_version:
@@ -165,7 +165,7 @@ def add_effect(body: EffectRequest, principal: WriteAuth, writer: WriterDep, set
                 data = {"id": exp.exp_id, "role": exp.role, "initial_state": exp.initial_state, "inputs": exp.inputs,
                         "constants": exp.constants, "t0": exp.t0, "t_end": exp.t_end, "t_out": exp.t_out}
                 try:
-                    validate_experiment(new_json, data)
+                    validate_experiment(new_json, data, models=request.app.state.models)
                 except InputValidationError as exc:
                     raise InputValidationError(f"experiment {exp.exp_id!r} does not fit the new model: {exc.message}",
                                                field=f"experiments.{exp.exp_id}.{exc.field}") from None

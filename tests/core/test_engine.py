@@ -8,8 +8,9 @@ import time
 import numpy as np
 import pytest
 
-from igbt_core.engine import ExecutionReport, dask_client, execute, screen_distributed
+from igbt_core.engine import ExecutionReport, dask_client, execute
 from igbt_core.estimation.sampling import latin_hypercube_log10
+from igbt_core.estimation.screening import screen_distributed
 from igbt_core.models import fedbatch
 from igbt_core.simulate import simulate
 from igbt_core.study import casestudy as cs
@@ -68,33 +69,35 @@ def test_worker_death_is_survived_and_reported(client):
     client.wait_for_workers(2, timeout=60)  # the nanny restarted it
 
 
+def _fields(estimate):
+    """(objective, {parameter: value}) of an estimate (a typed ``Estimate`` or its JSON body)."""
+    if isinstance(estimate, dict):
+        return estimate["objective"], {k: v["value"] for k, v in estimate["parameters"].items()}
+    return estimate.objective, {k: v.value for k, v in estimate.parameters.items()}
+
+
 def test_online_screening_offloads_to_dask_with_identical_estimate(client, monkeypatch):
+    """The Dask client is an argument (``distributed=``), never found in the environment."""
+    import igbt_core.estimation.screening as screening
     from igbt_core.estimation.online import StudyConfig, reidentify
     from igbt_core.estimation.problem import Measurement
-    from igbt_core.estimation.screening import _dask_clients
 
     cfg = StudyConfig(model=fedbatch(), noise=StudyConfig.default().noise, n_sim=60, n_ref=2, seed=4)
     data = cs.load_data("noisy")
     meas = [Measurement(e, float(data[e]["t"][k]), o, float(data[e][o][k]))
             for e in ("AV1", "AV2") for k in range(5) for o in cs.OUTPUTS]
-    local, _ = reidentify(cfg, cs.experiments(), meas, None)
-    address = client.scheduler.address
-    monkeypatch.setenv("IGBT_DASK_SCHEDULER", address)
-    _dask_clients[address] = client
-    import igbt_core.engine as engine
-
+    monkeypatch.setenv("IGBT_DASK_SCHEDULER", client.scheduler.address)  # ignored: no hidden switch
     calls = []
-    real = engine.screen_distributed
+    real = screening.screen_distributed
 
     def spy(*args, **kwargs):
         calls.append(kwargs.get("chunks"))
         return real(*args, **kwargs)
 
-    monkeypatch.setattr(engine, "screen_distributed", spy)
-    remote, _ = reidentify(cfg, cs.experiments(), meas, None)
+    monkeypatch.setattr(screening, "screen_distributed", spy)
+    local, _ = reidentify(cfg, cs.experiments(), meas, None)
+    assert calls == []
+    remote, _ = reidentify(cfg, cs.experiments(), meas, None, distributed=client)
     assert len(calls) == 2 and all(c >= 2 for c in calls)  # AV1 and AV2 screened in chunks on the cluster
-    assert remote["objective"] == local["objective"]
-    assert {k: v["value"] for k, v in remote["parameters"].items()} == {
-        k: v["value"] for k, v in local["parameters"].items()
-    }
-    _dask_clients.pop(address)
+    assert _fields(remote)[0] == _fields(local)[0]
+    assert _fields(remote)[1] == _fields(local)[1]

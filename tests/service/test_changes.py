@@ -14,15 +14,17 @@ from service_helpers import EXPERIMENT, make_settings
 
 from service import Worker, create_app, create_key, create_study
 from service.changes import ChangeFeed
+from service.compute import ReidentifyInput
 
 POLL = 30.0  # the fallback poll interval: far longer than any wait asserted below
 
 
-def _compute(config: Any, spec: dict[str, Any], exps: Any, meas: Any, state: bytes | None) -> tuple[dict, bytes]:
+def _compute(job: ReidentifyInput) -> tuple[dict, bytes]:
     time.sleep(0.3)  # the estimate lands while the GET is already waiting
-    params = {p["name"]: {"value": 1.0, "ci95": [0.5, 1.5], "prior_bounds": [1e-3, 1e3]} for p in spec["parameters"]}
+    names = job.config.model.parameter_names
+    params = {n: {"value": 1.0, "ci95": [0.5, 1.5], "prior_bounds": [1e-3, 1e3]} for n in names}
     return {"status": "ok", "parameters": params, "objective": 1.0, "nrmse_total": 0.1, "nrmse": {},
-            "n_measurements": len(meas), "seed": 0}, b"state"
+            "n_measurements": len(job.measurements), "seed": 0}, b"state"
 
 
 def test_feed_wakes_a_waiter_from_another_thread() -> None:

@@ -27,6 +27,19 @@ def test_internal_error_never_leaks_a_stack_trace(env: Env, monkeypatch: pytest.
     assert "secret" not in r.text and err["message"] == "internal server error"
 
 
+def test_a_core_error_leaving_a_route_is_a_422_naming_its_field(env: Env, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The one mapping of ``igbt_core.errors`` to HTTP: field and message from the attributes."""
+    from igbt_core.errors import SpecError
+
+    def bad(*args: object, **kwargs: object) -> None:
+        raise SpecError("unknown symbol: 'q'", field="rates.r_X", token="q")
+
+    monkeypatch.setattr(store, "list_experiments", bad)
+    r = env.client.get("/experiments", headers=env.h("read"))
+    err = assert_error(r, 422, "validation_error", "rates.r_X")
+    assert err["message"] == "unknown symbol: 'q'"
+
+
 def test_health_ready_metrics(env: Env) -> None:
     assert env.client.get("/healthz").json() == {"status": "ok"}
     ready = env.client.get("/readyz")

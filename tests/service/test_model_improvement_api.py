@@ -17,6 +17,7 @@ from sqlalchemy import select, update
 
 from igbt_core.study.dataset import case_study_dataset
 from service import Worker, create_app, create_key, create_study, jobs, store
+from service.compute import DiagnoseInput, ReidentifyInput
 from service.db import read_session, write_session
 from service.models import Job, utcnow
 
@@ -38,24 +39,23 @@ class Fake:
         self.calls: list[tuple[str, Any]] = []
         self.fail_diagnose = False
 
-    def reidentify(self, config: Any, spec: dict[str, Any], exps: Any, meas: Any,
-                   state: bytes | None) -> tuple[dict[str, Any], bytes]:
-        self.calls.append(("reidentify", len(meas)))
-        names = [p["name"] for p in spec["parameters"]]
-        k = len(spec.get("effects") or [])
+    def reidentify(self, job: ReidentifyInput) -> tuple[dict[str, Any], bytes]:
+        self.calls.append(("reidentify", len(job.measurements)))
+        names = job.config.model.parameter_names
+        k = len(job.config.model.effects)
         params = {n: {"value": 1.0 + i, "ci95": [0.5 + i, 1.5 + i], "prior_bounds": [1e-3, 1e3]}
                   for i, n in enumerate(names)}
         return {"status": "ok", "parameters": params, "objective": 120.0 - 30.0 * k, "nrmse_total": 3.7 - 0.3 * k,
                 "nrmse": {"AV1": {"c_S": 0.5, "c_X": 0.25}}, "n_measurements": 96, "seed": 0}, b"state"
 
-    def diagnose(self, config: Any, spec: dict[str, Any], exps: Any, meas: Any, params: dict[str, Any],
-                 seed: list[int]) -> dict[str, Any]:
-        self.calls.append(("diagnose", (dict(params), list(seed), len(meas))))
+    def diagnose(self, job: DiagnoseInput) -> dict[str, Any]:
+        params = job.parameters
+        self.calls.append(("diagnose", (dict(params), list(job.seed), len(job.measurements))))
         if self.fail_diagnose:
             raise RuntimeError("ranking exploded")
-        names = [p["name"] for p in spec["parameters"]]
+        names = job.config.model.parameter_names
         assert sorted(params) == sorted(names) and all(isinstance(v, float) for v in params.values())
-        extended = bool(spec.get("effects"))
+        extended = bool(job.config.model.effects)
         return {"adequate": extended, "summary": "adequate" if extended else "not consistent",
                 "verdict": "adequate" if extended else "effect_found",
                 "failures": [] if extended else [{"output": "c_S", "experiments": ["AV1"], "t_start": 9.0,
