@@ -215,11 +215,13 @@ def run_reidentify(job: ReidentifyInput, *, distributed: Any = None) -> tuple[di
 def run_diagnose(job: DiagnoseInput) -> dict[str, Any]:
     """Diagnose an estimate and rank candidate effects: ``igbt_core.discovery.improve.improvement_report``
     over the study's experiments (fit and validation; states added by effects filled in) at the
-    estimate's parameter values ``{name: value}``, seeded with ``seed``. Returns the JSON-safe report."""
-    from igbt_core.discovery.diagnostics import validation_problem
-    from igbt_core.discovery.improve import improvement_report
+    estimate's parameter values ``{name: value}``, seeded with ``seed``. Returns the report's JSON
+    (:func:`service.diagnoses.improvement_json`)."""
+    from igbt_core.discovery import improvement_report, validation_problem
     from igbt_core.estimation.problem import Problem
     from igbt_core.simulate.initial_states import extend_experiments
+
+    from .diagnoses import improvement_json
 
     config, parameters, seed = job.config, job.parameters, job.seed
     spec = config.model
@@ -234,7 +236,7 @@ def run_diagnose(job: DiagnoseInput) -> dict[str, Any]:
     x = np.log10(np.array(values, dtype=float))
     report = improvement_report(problem, x, rng=np.random.default_rng(list(seed)),
                                 validation_problem=validation_problem(problem))
-    return dict(jsonable(report))
+    return improvement_json(report)
 
 
 def run_predict(job: PredictInput) -> dict[str, Any]:

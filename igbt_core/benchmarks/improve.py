@@ -3,7 +3,7 @@
 Problem: the candidate model on AV1 + AV2 (noisy), CV as validation. The estimate handed to the
 ranking is the best of a seeded 10-start LHS multi-start over the prior box (not timed).
 
-* ``warm``: :func:`~igbt_core.discovery.improve.analyse_improvements` with its default budget, kernels
+* ``warm``: :func:`~igbt_core.discovery.analyse_improvements` with its default budget, kernels
   already compiled (median of ``repeats``).
 * ``cold``: the same in a fresh process with an empty kernel cache (``IGBT_CACHE_DIR``), so every
   model variant's kernels are generated and compiled (the generic integrator stays cached).
@@ -54,7 +54,7 @@ def reference_estimate(problem: Any, seed: int = 0, n_starts: int = 10) -> np.nd
 
 
 def _rank_once(seed: int) -> dict[str, Any]:
-    from igbt_core.discovery.improve import analyse_improvements
+    from igbt_core.discovery import analyse_improvements
 
     problem = case_study_problem_with_validation()
     x = reference_estimate(problem, seed)
@@ -64,13 +64,13 @@ def _rank_once(seed: int) -> dict[str, Any]:
     return {
         "seconds": seconds,
         "cpu_seconds": cpu,
-        "n_candidates": len(result.candidates),
+        "n_candidates": len(result.ranking.candidates),
         "baseline_objective": result.baseline.phi,
         "ranking": [
-            {"effect": c.effect, "target": c.target, "delta_bic": c.delta_bic, "significant": c.significant}
-            for c in result.candidates
+            {"effect": c.effect, "target": c.target, "delta_bic": c.evidence.delta_bic, "significant": c.significant}
+            for c in result.ranking.candidates
         ],
-        "verdict": result.verdict,
+        "verdict": result.ranking.verdict,
     }
 
 
@@ -87,8 +87,8 @@ def _cold_in_subprocess(seed: int) -> dict[str, Any]:
 
 def bench_improve(seed: int = 0, repeats: int = 3, n_baseline: int = 3, cold: bool = True) -> dict[str, Any]:
     """Ranking time for the case study (warm median, cold kernels) against candidates × cold refits."""
-    from igbt_core.discovery.effects import EFFECTS
-    from igbt_core.discovery.improve import RefitBudget, _serial_numba, problem_for
+    from igbt_core.discovery import EFFECTS, RefitBudget, problem_for
+    from igbt_core.discovery.refit import serial_numba
     from igbt_core.estimation.methods import identify, preset
 
     warm_runs = [_rank_once(seed) for _ in range(repeats + 1)][1:]  # the first run only warms the caches
@@ -106,7 +106,7 @@ def bench_improve(seed: int = 0, repeats: int = 3, n_baseline: int = 3, cold: bo
         t0 = time.perf_counter()
         res = identify(cand, cfg, np.random.default_rng(seed + 10 + k))
         times.append(time.perf_counter() - t0)
-        with _serial_numba():
+        with serial_numba():
             t0 = time.perf_counter()
             identify(cand, cfg, np.random.default_rng(seed + 10 + k))
             serial_times.append(time.perf_counter() - t0)

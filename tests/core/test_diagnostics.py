@@ -7,13 +7,14 @@ import numba
 import numpy as np
 import pytest
 
-from igbt_core.discovery.diagnostics import diagnose, runs_test, scan_threshold, validation_problem
+from igbt_core.discovery import diagnose, runs_test, scan_threshold, validation_problem
 from igbt_core.estimation.noise import NoiseModel
 from igbt_core.estimation.problem import Measurement, Problem, measurements_from_tables
 from igbt_core.estimation.refinement import Tracker, local_refine
 from igbt_core.models import fedbatch
 from igbt_core.simulate import simulate
 from igbt_core.study.casestudy import case_study, experiments, load_data
+from service.diagnoses import diagnosis_json
 
 
 @pytest.fixture(autouse=True, scope="module")
@@ -70,12 +71,12 @@ def test_data_from_the_model_itself_are_adequate():
     problem, x_true = _self_data(seed=11)
     x = _fit(problem, x_true)
     d = diagnose(problem, x)
-    assert d.validation is not None and d.validation["n_measurements"] == 60  # CV, whitened for θ̂'s uncertainty
+    assert d.validation is not None and d.validation.n_measurements == 60  # CV, whitened for θ̂'s uncertainty
     assert d.adequate, d.summary
     assert d.chi2_p_value > 0.01 and d.dof == problem.n_measurements - 8
     assert not d.all_failures
     assert "consistent with the measurement noise" in d.summary
-    body = d.to_json()
+    body = diagnosis_json(d)
     assert body["adequate"] is True and body["failures"] == []
     json.dumps(body)
 
@@ -96,8 +97,8 @@ def test_case_study_candidate_fit_fails_in_substrate_and_biomass():
     )
     cv = [f for f in d.validation_failures if f.experiments == ("CV",)]
     assert cv and all(abs(f.mean_residual) >= 1.0 for f in cv)
-    assert d.validation["chi2_p_value"] < 1e-6
-    body = d.to_json()
+    assert d.validation.chi2_p_value < 1e-6
+    body = diagnosis_json(d)
     assert body["adequate"] is False and body["summary"].startswith("The model is not consistent")
     first = body["failures"][0]
     assert set(first) >= {"output", "experiments", "direction", "mean_residual", "t_start", "t_end", "region", "text"}

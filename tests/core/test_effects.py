@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import sympy as sp
 
-from igbt_core.discovery.effects import (
+from igbt_core.discovery import (
     EFFECTS,
     apply_effect,
     apply_request,

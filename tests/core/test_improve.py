@@ -11,10 +11,11 @@ import numba
 import numpy as np
 import pytest
 
-from igbt_core.discovery.effects import EFFECTS, custom_effect
-from igbt_core.discovery.improve import (
+from igbt_core.discovery import (
+    EFFECTS,
     RefitBudget,
     analyse_improvements,
+    custom_effect,
     error_summary,
     fit_and_report,
     improvement_report,
@@ -29,6 +30,7 @@ from igbt_core.models import fedbatch, fedbatch_haldane
 from igbt_core.simulate import Experiment, simulate
 from igbt_core.simulate.initial_states import extend_experiments
 from igbt_core.study.casestudy import case_study, experiments, load_data
+from service.diagnoses import improvement_json
 
 PLANT = dict(Y_SX=5.0, mu_maxX=0.2, K_SX=6.0, K_PX=0.1, Y_SP=1.0, mu_maxP=0.01, k_m=1.0, k_i=0.5)
 #: scenarios refit baseline and candidates alike with one LHS start fewer than the default (test time)
@@ -72,7 +74,7 @@ def _scenario(plant, values, exps, seed):
 
 
 def _top(result, k=3):
-    return [(c.effect, c.target) for c in result.candidates[:k]]
+    return [(c.effect, c.target) for c in result.ranking.candidates[:k]]
 
 
 # --------------------------------------------------------------------------------------------- case study
@@ -89,19 +91,19 @@ def case():
 
 def test_case_study_haldane_on_growth_ranks_first(case):
     problem, _, result = case
-    assert not result.diagnostics.adequate
-    best = result.candidates[0]
+    assert not result.diagnosis.adequate
+    best = result.ranking.candidates[0]
     assert (best.effect, best.target) == ("haldane", "r_X") and best.significant and best.nested
-    assert best.delta_bic < -20 and best.lr_p_value < 1e-6
-    assert best.validation == "confirmed" and best.validation_delta_objective < -100  # CV confirms it
+    assert best.evidence.delta_bic < -20 and best.evidence.lr_p_value < 1e-6
+    assert best.evidence.validation == "confirmed" and best.evidence.validation_delta_objective < -100  # CV confirms it
     assert best.removes  # the c_S bias of AV1 disappears
-    assert result.runner_up is not None and result.runner_up["margin_bic"] > 10  # not a close call
-    assert result.verdict == "effect_found" and result.best is best
+    assert result.ranking.runner_up is not None and result.ranking.runner_up.margin_bic > 10  # not a close call
+    assert result.ranking.verdict == "effect_found" and result.ranking.best is best
     k_i = best.new_parameters["K_ISX"]
-    assert 0.1 < k_i["value"] < 1e5 and not k_i["at_bound"] and k_i["identifiable_from"]
-    assert {c.effect for c in result.candidates if not c.nested} == {"contois"}
-    assert all(c.lr_p_value is None for c in result.candidates if not c.nested)
-    assert len(result.candidates) == sum(len(e.targets(problem.model)) for e in EFFECTS.values())
+    assert 0.1 < k_i.value < 1e5 and not k_i.at_bound and k_i.identifiable_from
+    assert {c.effect for c in result.ranking.candidates if not c.nested} == {"contois"}
+    assert all(c.evidence.lr_p_value is None for c in result.ranking.candidates if not c.nested)
+    assert len(result.ranking.candidates) == sum(len(e.targets(problem.model)) for e in EFFECTS.values())
 
 
 def test_case_study_error_falls_toward_the_plant_noise_floor(case):
@@ -118,17 +120,19 @@ def test_case_study_error_falls_toward_the_plant_noise_floor(case):
 
     floor = total(fedbatch_haldane(), case_study().plant_params)
     before = total(problem.model, 10.0**result.baseline.x)
-    best = result.candidates[0]
+    best = result.ranking.candidates[0]
     after = total(best.spec, 10.0**best.fit.x)
-    assert before == pytest.approx(result.baseline_nrmse_total) and after == pytest.approx(best.nrmse_total)
+    assert before == pytest.approx(result.diagnosis.nrmse_total) and after == pytest.approx(best.evidence.nrmse_total)
     assert after < before
     assert after - floor < 0.25 * (before - floor), (before, after, floor)  # ≥ 75 % of the gap closed
 
 
 def test_report_is_the_json_contract(case):
     problem, x, _ = case
-    report = improvement_report(
-        problem, x, rng=np.random.default_rng(2), effects=["haldane", "death"], budget=RefitBudget(n_starts=1)
+    report = improvement_json(
+        improvement_report(
+            problem, x, rng=np.random.default_rng(2), effects=["haldane", "death"], budget=RefitBudget(n_starts=1)
+        )
     )
     json.dumps(report)
     assert {"adequate", "summary", "failures", "candidates", "verdict", "recommendation", "baseline"} <= set(report)
@@ -151,14 +155,14 @@ def test_report_is_the_json_contract(case):
 
 def test_error_history_and_the_cli_entry_point(case):
     problem, x, result = case
-    best = result.candidates[0]
+    best = result.ranking.candidates[0]
     before = error_summary(problem, result.baseline.x)
     after = error_summary(problem_for(best.spec, problem), best.fit.x)
-    assert before["effects"] == [] and after["effects"] == ["haldane(r_X)"]
-    assert after["objective"] < before["objective"] - 30 and after["bic"] < before["bic"]
-    assert after["nrmse_total"] < before["nrmse_total"] and after["adequate"] and not before["adequate"]
+    assert list(before.effects) == [] and list(after.effects) == ["haldane(r_X)"]
+    assert after.objective < before.objective - 30 and after.bic < before.bic
+    assert after.nrmse_total < before.nrmse_total and after.adequate and not before.adequate
     data = load_data("noisy")
-    report = fit_and_report(
+    fitted = fit_and_report(
         fedbatch(),
         experiments(),
         measurements_from_tables(data),
@@ -168,6 +172,7 @@ def test_error_history_and_the_cli_entry_point(case):
         effects=["lag"],
         budget=RefitBudget(n_starts=1),
     )
+    report = improvement_json(fitted)
     assert report["estimate"] == {"method": "given"} and report["candidates"][0]["effect"] == "lag"
     json.dumps(report)
 
@@ -184,16 +189,16 @@ def test_hidden_death_is_found_and_a_custom_term_equals_it():
     ]
     problem, x = _scenario(plant, {**PLANT, "k_d": 0.01}, exps, seed=1)
     result = analyse_improvements(problem, x, rng=np.random.default_rng(101), budget=LIGHT)
-    assert _top(result, 1) == [("death", "m_X")] and result.candidates[0].significant
-    assert result.candidates[0].new_parameters["k_d"]["value"] == pytest.approx(0.01, rel=0.3)
-    assert result.candidates[1].delta_bic - result.candidates[0].delta_bic > 10
+    assert _top(result, 1) == [("death", "m_X")] and result.ranking.candidates[0].significant
+    assert result.ranking.candidates[0].new_parameters["k_d"].value == pytest.approx(0.01, rel=0.3)
+    assert result.ranking.candidates[1].evidence.delta_bic - result.ranking.candidates[0].evidence.delta_bic > 10
     mine = custom_effect("m_X", "-k_x*m_X", {"k_x": {"lower": 1e-6, "upper": 1.0, "nominal": 1e-6}})
     custom = analyse_improvements(
         problem, x, rng=np.random.default_rng(101), effects=[mine, "haldane"], budget=RefitBudget(n_starts=1)
     )
-    top = custom.candidates[0]
+    top = custom.ranking.candidates[0]
     assert top.effect == "custom" and top.nested and top.significant
-    assert top.delta_objective == pytest.approx(result.candidates[0].delta_objective, abs=0.5)
+    assert top.evidence.delta_objective == pytest.approx(result.ranking.candidates[0].evidence.delta_objective, abs=0.5)
 
 
 def test_hidden_maintenance_under_substrate_limitation_is_the_pair_maintenance_or_death():
@@ -207,15 +212,15 @@ def test_hidden_maintenance_under_substrate_limitation_is_the_pair_maintenance_o
     problem, x = _scenario(plant, {**PLANT, "m_s": 0.05}, exps, seed=1)
     result = analyse_improvements(problem, x, rng=np.random.default_rng(101), budget=LIGHT)
     assert set(_top(result, 2)) == {("maintenance", "m_S"), ("death", "m_X")}
-    assert result.candidates[0].effect == "maintenance" and result.candidates[0].significant
-    k_d = result.candidates[1].new_parameters["k_d"]["value"]
-    m_s = result.candidates[0].new_parameters["m_s"]["value"]
+    assert result.ranking.candidates[0].effect == "maintenance" and result.ranking.candidates[0].significant
+    k_d = result.ranking.candidates[1].new_parameters["k_d"].value
+    m_s = result.ranking.candidates[0].new_parameters["m_s"].value
     assert k_d == pytest.approx(m_s / 5.0, rel=0.5)  # k_d ≈ m_s/Y_SX
-    runner = result.runner_up
-    assert runner["near_equivalent"] and runner["margin_bic"] < 10
-    disc = runner["discrimination"]
-    assert disc["current"]["max_difference_sigma"] < 2 < disc["proposed"]["max_difference_sigma"]
-    assert "starvation" in disc["hint"] and "near-equivalent" in result.candidates[0].notes[-1]
+    runner = result.ranking.runner_up
+    assert runner.near_equivalent and runner.margin_bic < 10
+    disc = runner.discrimination
+    assert disc.current.max_difference_sigma < 2 < disc.proposed.max_difference_sigma
+    assert "starvation" in disc.hint and "near-equivalent" in result.ranking.candidates[0].notes[-1]
 
 
 def test_hidden_contois_kinetics_is_found_by_information_criteria():
@@ -228,11 +233,11 @@ def test_hidden_contois_kinetics_is_found_by_information_criteria():
     ]
     problem, x = _scenario(plant, {**PLANT, "K_CX": 1.0}, exps, seed=1)
     result = analyse_improvements(problem, x, rng=np.random.default_rng(101), budget=LIGHT)
-    best = result.candidates[0]
+    best = result.ranking.candidates[0]
     assert (best.effect, best.target) == ("contois", "r_X") and best.significant
-    assert not best.nested and best.lr_p_value is None and best.delta_p == 0
-    assert best.delta_aic == best.delta_bic == best.delta_objective < -20
-    assert best.new_parameters["K_CX"]["value"] == pytest.approx(1.0, rel=0.3)
+    assert not best.nested and best.evidence.lr_p_value is None and best.evidence.delta_parameters == 0
+    assert best.evidence.delta_aic == best.evidence.delta_bic == best.evidence.delta_objective < -20
+    assert best.new_parameters["K_CX"].value == pytest.approx(1.0, rel=0.3)
 
 
 def test_hidden_exponential_product_inhibition_of_growth_is_found():
@@ -245,9 +250,9 @@ def test_hidden_exponential_product_inhibition_of_growth_is_found():
     ]
     problem, x = _scenario(plant, values, exps, seed=1)
     result = analyse_improvements(problem, x, rng=np.random.default_rng(101), budget=LIGHT)
-    assert _top(result, 1) == [("product_inhibition_exp", "r_X")] and result.candidates[0].significant
-    assert result.candidates[0].new_parameters["K_PEX"]["value"] == pytest.approx(2.0, rel=0.3)
-    assert result.candidates[0].validation == "confirmed"
+    assert _top(result, 1) == [("product_inhibition_exp", "r_X")] and result.ranking.candidates[0].significant
+    assert result.ranking.candidates[0].new_parameters["K_PEX"].value == pytest.approx(2.0, rel=0.3)
+    assert result.ranking.candidates[0].evidence.validation == "confirmed"
 
 
 def test_control_without_a_hidden_effect_claims_nothing():
@@ -259,7 +264,7 @@ def test_control_without_a_hidden_effect_claims_nothing():
     ]
     problem, x = _scenario(fedbatch(), values, exps, seed=7)
     result = analyse_improvements(problem, x, rng=np.random.default_rng(107), budget=LIGHT)
-    assert result.diagnostics.adequate, result.diagnostics.summary
-    assert not any(c.significant for c in result.candidates)
-    assert result.verdict == "adequate" and result.best is None and result.runner_up is None
-    assert "Do not add an effect" in result.recommendation
+    assert result.diagnosis.adequate, result.diagnosis.summary
+    assert not any(c.significant for c in result.ranking.candidates)
+    assert result.ranking.verdict == "adequate" and result.ranking.best is None and result.ranking.runner_up is None
+    assert "Do not add an effect" in result.ranking.recommendation
