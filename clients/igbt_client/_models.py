@@ -4,7 +4,7 @@ older client; the fields below are the documented contract (``docs/api.md``)."""
 from __future__ import annotations
 
 from datetime import datetime
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, cast
 
 from pydantic import BaseModel, ConfigDict, Field
 
@@ -15,9 +15,11 @@ if TYPE_CHECKING:
     import pandas
 
 __all__ = [
-    "ApiKey", "Diagnostics", "Estimate", "Experiment", "ExperimentList", "InputHistory", "InputsVersion", "Job",
-    "Measurement", "MeasurementAck", "MeasurementList", "MeasurementRecord", "Model", "ModelChange", "ModelVersion",
-    "ModelVersionList", "ParameterEstimate", "Prediction", "Study", "VersionError", "VersionParameter",
+    "ApiKey", "CandidateEffect", "DiagnosisBaseline", "DiagnosisFailure", "DiagnosisTests", "Diagnostics",
+    "Discrimination", "Estimate", "Experiment", "ExperimentList", "InputHistory", "InputsVersion", "Job",
+    "MaxDifference", "Measurement", "MeasurementAck", "MeasurementList", "MeasurementRecord", "Model", "ModelChange",
+    "ModelVersion", "ModelVersionList", "NewParameter", "ParameterEstimate", "Prediction", "RankingSettings",
+    "RunnerUp", "SeriesTest", "SkippedCandidate", "Study", "ValidationDiagnosis", "VersionError", "VersionParameter",
 ]
 
 Inputs = dict[str, list[list[float]]]
@@ -261,28 +263,207 @@ class ModelVersionList(BaseResponse):
     count: int
 
 
+class _ItemAccess:
+    """``part["name"]`` reads a field of a diagnosis part too, as when the parts were plain dicts.
+    Every field of a part is optional: a diagnosis stored by an older server may lack some."""
+
+    def __getitem__(self, key: str) -> Any:
+        model = cast(BaseModel, self)
+        if key in type(model).model_fields:
+            return getattr(model, key)
+        extra = model.model_extra or {}
+        if key in extra:
+            return extra[key]
+        raise KeyError(key)
+
+
+class DiagnosisFailure(_ItemAccess, BaseResponse):
+    """A located systematic misfit: a time window of one experiment (``kind`` ``time_window``) or a
+    region of predicted outputs (``region``), on ``data`` ``fit`` or ``validation``."""
+
+    id: str | None = None
+    kind: str | None = None
+    data: str | None = None
+    output: str | None = None
+    experiments: list[str] | None = None
+    direction: str | None = None
+    mean_residual: float | None = None
+    scan_statistic: float | None = None
+    threshold: float | None = None
+    n: int | None = None
+    t_start: float | None = None
+    t_end: float | None = None
+    region: dict[str, list[float | None]] | None = None
+    condition: str | None = None
+    text: str | None = None
+
+
+class SeriesTest(_ItemAccess, BaseResponse):
+    """χ², runs test, lag-1 autocorrelation and Durbin–Watson of one residual series."""
+
+    experiment: str | None = None
+    output: str | None = None
+    n: int | None = None
+    mean: float | None = None
+    rms: float | None = None
+    chi2: float | None = None
+    runs: int | None = None
+    runs_expected: float | None = None
+    runs_z: float | None = None
+    runs_p: float | None = None
+    lag1: float | None = None
+    durbin_watson: float | None = None
+
+
+class DiagnosisTests(_ItemAccess, BaseResponse):
+    by_output: dict[str, SeriesTest] | None = None
+    by_series: list[SeriesTest] | None = None
+
+
+class ValidationDiagnosis(_ItemAccess, BaseResponse):
+    """The validation experiments at the estimate (``objective_adjusted``: parameter uncertainty included)."""
+
+    objective: float | None = None
+    objective_adjusted: float | None = None
+    n_measurements: int | None = None
+    chi2_p_value: float | None = None
+    nrmse: dict[str, dict[str, float | None]] | None = None
+    residuals: dict[str, dict[str, list[float | None]]] | None = None
+
+
+class DiagnosisBaseline(_ItemAccess, BaseResponse):
+    objective: float | None = None
+    parameters: dict[str, float | None] | None = None
+    nrmse_total: float | None = None
+    n_eval: int | None = None
+
+
+class NewParameter(_ItemAccess, BaseResponse):
+    """A parameter a candidate effect adds: its fitted value, 95 % CI, prior, neutral value."""
+
+    value: float | None = None
+    ci95: list[float | None] | None = None
+    unit: str | None = None
+    prior_bounds: list[float | None] | None = None
+    neutral: float | None = None
+    at_bound: bool | None = None
+    identifiable_from: list[str] | None = None
+    description: str | None = None
+
+
+class CandidateEffect(_ItemAccess, BaseResponse):
+    """One candidate effect on one target with its evidence against the baseline (negative is better)."""
+
+    effect: str | None = None
+    target: str | None = None
+    title: str | None = None
+    rank: int | None = None
+    significant: bool | None = None
+    nested: bool | None = None
+    delta_parameters: int | None = None
+    objective: float | None = None
+    delta_objective: float | None = None
+    lr_statistic: float | None = None
+    lr_p_value: float | None = None
+    delta_aic: float | None = None
+    delta_bic: float | None = None
+    validation: str | None = None
+    validation_delta_objective: float | None = None
+    validation_nrmse_change: float | None = None
+    nrmse_total: float | None = None
+    nrmse_total_change: float | None = None
+    new_parameters: dict[str, NewParameter] | None = None
+    parameters: dict[str, float | None] | None = None
+    removes: list[str] | None = None
+    remaining: list[str] | None = None
+    introduces: list[str] | None = None
+    adequate_after: bool | None = None
+    n_eval: int | None = None
+    seconds: float | None = None
+    effects: list[str] | None = None
+    notes: list[str] | None = None
+
+
+class MaxDifference(_ItemAccess, BaseResponse):
+    experiment: str | None = None
+    output: str | None = None
+    t: float | None = None
+    max_difference_sigma: float | None = None
+
+
+class Discrimination(_ItemAccess, BaseResponse):
+    """Two near-equivalent candidates: how far apart they are now, and on the experiment proposed."""
+
+    current: MaxDifference | None = None
+    proposed: MaxDifference | None = None
+    hint: str | None = None
+    text: str | None = None
+
+
+class RunnerUp(_ItemAccess, BaseResponse):
+    effect: str | None = None
+    target: str | None = None
+    delta_bic: float | None = None
+    margin_bic: float | None = None
+    near_equivalent: bool | None = None
+    discrimination: Discrimination | None = None
+
+
+class SkippedCandidate(_ItemAccess, BaseResponse):
+    effect: str | None = None
+    target: str | None = None
+    reason: str | None = None
+
+
+class RankingSettings(_ItemAccess, BaseResponse):
+    n_starts: int | None = None
+    max_nfev: int | None = None
+    box_log10: float | None = None
+
+
 class Diagnostics(BaseResponse):
     """Is the model adequate? Where it fails, and the ranked candidate effects with evidence.
 
-    ``status``: ``pending`` (being computed: :meth:`DiagnosticsResource.wait`), ``ok`` or
-    ``failed`` (``error`` says why). ``revision``: the data revision of the diagnosed estimate;
-    ``stale``: newer data exist. The report's other fields (``tests``, ``residuals``,
-    ``validation``, ``baseline``, ``runner_up``, …) arrive as extras."""
+    ``status``: ``pending`` (being computed: :meth:`DiagnosticsResource.wait`; ``message`` says what
+    it waits for), ``ok`` or ``failed`` (``error`` says why). ``revision``: the data revision of the
+    diagnosed estimate; ``stale``: newer data exist. The residual diagnostics (``objective``,
+    ``dof``, ``chi2_p_value``, ``failures``, ``tests``, ``residuals``, ``nrmse``, ``validation``) and
+    the ranking (``verdict``, ``recommendation``, ``baseline``, ``candidates`` best first,
+    ``runner_up``, ``skipped``, ``settings``) are typed; a field the answer lacks is ``None``."""
 
     status: str = "ok"
     revision: int | None = None
     model_version: int | None = None
     data_revision: int | None = None
     stale: bool = False
+    message: str | None = None
+    job: Job | None = None
+    error: str | None = None
+    created_at: datetime | None = None
     adequate: bool | None = None
+    summary: str = ""
+    objective: float | None = None
+    n_measurements: int | None = None
+    n_parameters: int | None = None
+    dof: int | None = None
+    reduced_chi2: float | None = None
+    chi2_p_value: float | None = None
+    alpha: float | None = None
+    failures: list[DiagnosisFailure] = Field(default_factory=list)
+    tests: DiagnosisTests | None = None
+    residuals: dict[str, dict[str, list[float | None]]] | None = None
+    nrmse: dict[str, dict[str, float | None]] | None = None
+    nrmse_total: float | None = None
+    parameters: dict[str, float | None] | None = None
+    validation: ValidationDiagnosis | None = None
     verdict: str | None = None
     recommendation: str | None = None
-    summary: str = ""
-    failures: list[dict[str, Any]] = Field(default_factory=list)
-    candidates: list[dict[str, Any]] = Field(default_factory=list)
-    error: str | None = None
-    job: Job | None = None
-    created_at: datetime | None = None
+    baseline: DiagnosisBaseline | None = None
+    candidates: list[CandidateEffect] = Field(default_factory=list)
+    runner_up: RunnerUp | None = None
+    skipped: list[SkippedCandidate] | None = None
+    seconds: float | None = None
+    settings: RankingSettings | None = None
 
 
 # ----------------------------------------------------------------------------------- study, keys

@@ -9,10 +9,9 @@ from typing import Annotated, Any
 
 from fastapi import APIRouter, Query, Request
 from fastapi.concurrency import run_in_threadpool
-from fastapi.responses import JSONResponse
+from fastapi.responses import Response
 
 from .. import jobs, store
-from ..compute import jsonable
 from ..db import read_session, write_session
 from ..deps import ReadAuth, SettingsDep
 from ..errors import NoEstimateError, error_responses
@@ -64,6 +63,13 @@ def _pending(head: dict[str, Any], revision: int | None, message: str) -> dict[s
             "created_at": None} | head
 
 
+def public_response(body: dict[str, Any]) -> Response:
+    """``body`` validated against :class:`DiagnosticsPublic` and served with the keys it has (a
+    stored diagnosis keeps its own, an older one lacks some); non-finite numbers become null."""
+    public = DiagnosticsPublic.model_validate(body)
+    return Response(public.model_dump_json(exclude_unset=True), media_type="application/json")
+
+
 def _enqueue(request: Request, study_id: str, revision: int) -> None:
     with write_session(request.app.state.write_sessions) as session:
         study = store.lock_study(session, study_id)
@@ -75,7 +81,7 @@ def _enqueue(request: Request, study_id: str, revision: int) -> None:
 async def get_diagnostics(request: Request, principal: ReadAuth, settings: SettingsDep,
                           wait: Annotated[float, Query(ge=0, le=3600, allow_inf_nan=False,
                                                        description="seconds to long-poll (capped)")] = 0.0,
-                          ) -> JSONResponse:
+                          ) -> Response:
     """Diagnostics of the latest ok estimate of the current model version: ``adequate``, ``summary``,
     located ``failures``, and the candidate effects ranked best first (``effect``, ``target``,
     ``delta_objective``, ``lr_p_value``, ``delta_aic``, ``delta_bic``, ``validation_nrmse_change``,
@@ -91,5 +97,5 @@ async def get_diagnostics(request: Request, principal: ReadAuth, settings: Setti
             await run_in_threadpool(_enqueue, request, principal.study_id, enqueue)
             body, _ = await run_in_threadpool(load_diagnostics, request, principal.study_id)
         if body["status"] != "pending" or time.monotonic() >= deadline or await request.is_disconnected():
-            return JSONResponse(jsonable(body))
+            return public_response(body)
         await wait_for_change(request, principal.study_id, since, deadline)

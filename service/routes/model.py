@@ -10,7 +10,7 @@ from typing import Annotated, Any
 from fastapi import APIRouter, Path, Request, Response, status
 from sqlalchemy.orm import Session
 
-from igbt_core.discovery.effects import EFFECTS, apply_request
+from igbt_core.discovery import EFFECTS, apply_request
 from igbt_core.models import ModelSpec, SpecError
 
 from .. import jobs, store

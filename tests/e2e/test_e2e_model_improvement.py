@@ -66,11 +66,12 @@ def test_diagnose_add_haldane_and_watch_the_error_fall(tmp_path: Path) -> None:
             assert d1.revision == revision  # type: ignore[attr-defined]
             assert d1.adequate is False and d1.failures
             best = d1.candidates[0]
-            assert (best["effect"], best["target"]) == ("haldane", "r_X"), [
-                (c["effect"], c["target"], c["delta_bic"]) for c in d1.candidates]
-            assert best["significant"] and best["delta_objective"] < -20 and best["delta_bic"] < -10
-            assert best["lr_p_value"] < 1e-4 and "K_ISX" in best["new_parameters"]
-            assert {"value", "ci95"} <= set(best["new_parameters"]["K_ISX"])
+            assert (best.effect, best.target) == ("haldane", "r_X"), [
+                (c.effect, c.target, c.delta_bic) for c in d1.candidates]
+            assert best.significant and best.delta_objective < -20 and best.delta_bic < -10
+            assert best.lr_p_value < 1e-4 and "K_ISX" in best.new_parameters
+            assert {"value", "ci95"} <= best.new_parameters["K_ISX"].model_fields_set
+            assert best["effect"] == "haldane"  # dict-style reading still works
 
             v2 = client.model.add_effect("haldane", "r_X")
             assert v2.version == 2 and v2.parent_version == 1 and v2.spec["effects"] == ["haldane(r_X)"]
@@ -99,7 +100,7 @@ def test_diagnose_add_haldane_and_watch_the_error_fall(tmp_path: Path) -> None:
             stage("diagnostics v2")
             assert d2.status == "ok" and d2.revision == rev2, d2.model_dump().get("error")  # type: ignore[attr-defined]
             assert d2.adequate is True, d2.summary
-            assert not [c for c in d2.candidates if c["significant"]]
+            assert not [c for c in d2.candidates if c.significant]
     except BaseException:
         print((tmp_path / "server.log").read_text()[-4000:])
         raise
