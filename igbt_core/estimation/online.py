@@ -195,7 +195,6 @@ def update_screening(
         samples = latin_hypercube_log10(config.n_sim, lo, hi, np.random.default_rng(config.seed))
         state.cache = ScreeningCache(model_key=compiled.key, samples=samples, seed=config.seed)
     before = state.cache.simulations
-    extra = {"distributed": distributed} if distributed is not None else {}  # only when there is one
     for exp in problem.fit_experiments:
         original = next(e for e in experiments if e.id == exp.id)
         state.cache.update_experiment(
@@ -203,7 +202,7 @@ def update_screening(
             original.with_t_out(dense_grid(original).tolist()),
             constants=dict(spec.constants),
             spec=spec,
-            **extra,
+            distributed=distributed,
         )
     new_sims = (state.cache.simulations - before) // max(state.cache.n, 1)
     return state.cache.rank(problem), int(new_sims)
