@@ -20,9 +20,9 @@ from igbt_core.design.criteria import gain as criterion_gain
 from igbt_core.design.discrimination import DiscriminationObjective
 from igbt_core.design.errors import DESIGN_STATUS, OK, STATUS_NAMES, DesignError
 from igbt_core.design.evaluate import Evaluation, added_initial_states, feasibility, run_designs, simulation_times
-from igbt_core.design.optimise import INFEASIBLE, OptimiserSettings, optimise
+from igbt_core.design.optimise import INFEASIBLE, OptimiserSettings, OptimiserTrace, optimise
 from igbt_core.design.precision import PrecisionObjective
-from igbt_core.design.result import DesignResult
+from igbt_core.design.result import BicOutlook, DesignResult, DiscriminationReport
 from igbt_core.design.space import DesignPoint, DesignSpace
 from igbt_core.design.text import explain_discrimination, explain_precision
 from igbt_core.simulate.batch import SimOptions
@@ -133,19 +133,64 @@ def design_experiment(
             f"no feasible design in {trace.n_eval} candidates; most failed because {DESIGN_STATUS[common]}",
             field="constraints",
         )
-    final = evaluate_designs(objective, space, constraints, trace.x[None, :], polish=settings.exchange)
-    if final.status[0] != OK:  # pragma: no cover - the optimiser's best is feasible by construction
-        raise DesignError(DESIGN_STATUS[int(final.status[0])], field="design")
-    point = DesignPoint(space.decode(trace.x), final.t_samples[0])
-    return _result(objective, point, float(final.value[0]), baseline, trace, counts, space, seed, t_start)
+    point, value, outlook = _final_choice(objective, space, constraints, trace, settings, x0)
+    return _result(objective, point, value, outlook, baseline, trace, counts, space, seed, t_start)
+
+
+def _candidates(trace: OptimiserTrace, space: DesignSpace, k: int, x0: np.ndarray | None) -> list[np.ndarray]:
+    """The polished best, the baseline's own vector (when the space can express it) and the best
+    distinct feasible members of the last population (≤ k in all)."""
+    out = [np.asarray(trace.x, float)]
+    if x0 is not None and k > 1:
+        out.append(np.asarray(x0, float))
+    width = np.maximum(space.upper - space.lower, 1e-12)
+    for i in np.argsort(trace.energies):
+        if len(out) >= k or not trace.energies[i] < INFEASIBLE:
+            break
+        z = np.asarray(trace.population[i], float)
+        if all(np.max(np.abs(z - o) / width) > 1e-3 for o in out):
+            out.append(z)
+    return out
+
+
+def _final_choice(
+    objective: Objective,
+    space: DesignSpace,
+    constraints: Constraints,
+    trace: OptimiserTrace,
+    settings: OptimiserSettings,
+    x0: np.ndarray | None,
+) -> tuple[DesignPoint, float, tuple[BicOutlook, ...] | None]:
+    """Exchange passes on the sampling of the final candidates; for discrimination with refittable
+    rivals, the one of the ``refit_candidates`` best (and the baseline's inputs) whose worst expected
+    ΔBIC from the agreement gap is highest."""
+    refit = isinstance(objective, DiscriminationObjective) and objective.can_refit and settings.refit_candidates > 1
+    best: tuple[float, DesignPoint, float, tuple[BicOutlook, ...] | None] | None = None
+    for z in _candidates(trace, space, settings.refit_candidates if refit else 1, x0):
+        ev = evaluate_designs(objective, space, constraints, z[None, :], polish=settings.exchange)
+        if ev.status[0] != OK:
+            continue
+        point = DesignPoint(space.decode(z), ev.t_samples[0])
+        outlook = None
+        rank = float(ev.score[0])
+        if refit and isinstance(objective, DiscriminationObjective):
+            outlook = objective.refit_outlook(point)
+            rank = min((b.expected for b in outlook), default=-math.inf)
+            rank = rank if math.isfinite(rank) else -math.inf
+        if best is None or rank > best[0]:
+            best = (rank, point, float(ev.value[0]), outlook)
+    if best is None:  # pragma: no cover - the optimiser's best is feasible by construction
+        raise DesignError("the optimised design turned infeasible at full accuracy", field="design")
+    return best[1], best[2], best[3]
 
 
 def _result(
     objective: Objective,
     point: DesignPoint,
     value: float,
+    outlook: tuple[BicOutlook, ...] | None,
     baseline: Baseline,
-    trace,  # type: ignore[no-untyped-def]
+    trace: OptimiserTrace,
     counts: Counter[int],
     space: DesignSpace,
     seed: int | None,
@@ -158,12 +203,8 @@ def _result(
         precision = objective.report(point)
         text = explain_precision(objective.criterion, point, g, baseline.name, precision)
     else:
-        discrimination = objective.report(point, base_value)
-        g = (
-            discrimination.separation_sigma / discrimination.baseline_separation_sigma
-            if (discrimination.baseline_separation_sigma > 0)
-            else math.inf
-        )
+        discrimination = objective.report(point, base_value, outlook, objective.refit_outlook(baseline.point))
+        g = _separation_gain(discrimination)
         text = explain_discrimination(point, baseline.name, discrimination)
     return DesignResult(
         objective=objective.name,
@@ -182,3 +223,11 @@ def _result(
         status_counts={STATUS_NAMES[k]: int(v) for k, v in sorted(counts.items())},
         variables=dict(zip(space.names, (float(v) for v in trace.x), strict=True)),
     )
+
+
+def _separation_gain(d: DiscriminationReport) -> float:
+    """Ratio of separations in σ: the refitted (agreement) ones when available, else the linearised."""
+    a, b = d.robust_separation_sigma, d.baseline_robust_separation_sigma
+    if not (math.isfinite(a) and math.isfinite(b)):
+        a, b = d.separation_sigma, d.baseline_separation_sigma
+    return a / b if b > 0 else math.inf

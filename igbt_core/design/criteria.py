@@ -117,9 +117,12 @@ def gain(value: float, baseline: float, criterion: str) -> float:
 
 
 def prior_information(lower_log10: np.ndarray, upper_log10: np.ndarray) -> np.ndarray:
-    """Information of the prior box (uniform in log10 θ, variance w²/12): ``diag(12/w²)`` (p, p)."""
+    """A weak prior for the flat prior box: ``diag(1/w²)`` (p, p) — one standard deviation is the
+    whole box width ``w`` (decades), so moves inside the box cost (almost) nothing, as under a flat
+    prior, and only moves beyond it are implausible. (The box's own variance w²/12 would penalise
+    moves a refit makes freely.)"""
     w = np.asarray(upper_log10, float) - np.asarray(lower_log10, float)
-    return np.diag(12.0 / np.maximum(w, 1e-6) ** 2)
+    return np.diag(1.0 / np.maximum(w, 1e-6) ** 2)
 
 
 def _solve_spd(V: np.ndarray, d: np.ndarray) -> np.ndarray:

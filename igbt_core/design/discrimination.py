@@ -1,10 +1,16 @@
 """Discrimination objective: the Buzzi-Ferraris criterion between rival models (see criteria.py).
 
 Each rival is a model with its fitted log10 θ̂ and the covariance of that estimate. The covariance
-is the floored inverse of ``F_existing + F_prior`` (practical.py), where ``F_prior = diag(12/w²)``
-is the information of the prior box (uniform in log10 θ, width w): a direction the data do not
-inform is as uncertain as the prior allows, not infinitely so — otherwise the linearised prediction
-covariance of a practically non-identifiable rival would swamp every difference.
+is the floored inverse of ``F_existing + F_prior`` (practical.py), where ``F_prior = diag(1/w²)``
+is a weak stand-in for the flat prior box (width w decades, one sd = the whole box): a direction
+the data do not inform is as uncertain as the box allows, not infinitely so.
+
+The linearised criterion screens candidates cheaply, but it can be overconfident where the rivals
+are extrapolated with practically non-identifiable parameters (measured in the closed loop: a
+predicted ΔBIC of thousands, an achieved one of 2–8). So the final choice among the best
+candidates and the reported expected ΔBIC come from the rivals' *agreement gap*
+(:mod:`~igbt_core.design.agreement`): both refitted jointly to agree on the design while still
+fitting the data so far.
 With several rivals the criterion is the smallest pairwise ``T`` (``aggregate="min"``: the design
 must separate every pair) or their sum (``"sum"``, the original multi-model form).
 """
@@ -14,10 +20,11 @@ from __future__ import annotations
 import itertools
 import math
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from igbt_core.design.agreement import agreement_gap
 from igbt_core.design.constraints import Constraints
 from igbt_core.design.criteria import expected_delta_phi, prior_information, separation
 from igbt_core.design.errors import NO_SAMPLES, NOT_FINITE, OK, DesignError
@@ -56,6 +63,7 @@ class Rival:
     covariance: np.ndarray
     objective: float
     n_measurements: int
+    problem: Problem | None = field(default=None, repr=False, compare=False)  # the data so far, for refits
 
     @property
     def factor(self) -> np.ndarray:
@@ -77,7 +85,7 @@ def rival(label: str, problem: Problem, x_log10: np.ndarray) -> Rival:
     r, J = out
     lo, hi = problem.log10_bounds()
     C = covariance(fisher_information(J) + prior_information(lo, hi))
-    return Rival(label, problem.model, x, C, float(r @ r), problem.n_measurements)
+    return Rival(label, problem.model, x, C, float(r @ r), problem.n_measurements, problem)
 
 
 @dataclass(frozen=True)
@@ -247,7 +255,13 @@ class DiscriminationObjective:
             return math.nan
         return self._value(*rows)
 
-    def report(self, point: DesignPoint, baseline_value: float) -> DiscriminationReport:
+    def report(
+        self,
+        point: DesignPoint,
+        baseline_value: float,
+        outlook: tuple[BicOutlook, ...] | None = None,
+        baseline_outlook: tuple[BicOutlook, ...] = (),
+    ) -> DiscriminationReport:
         """Separation per pair, where the rivals part most, the ΔBIC outlook and dense predictions with bands."""
         rows = self._point_rows(point)
         if rows is None:
@@ -259,11 +273,15 @@ class DiscriminationObjective:
         )
         predictions, dense = self._predictions(point)
         part = tuple(self._part_most(dense, i, j) for i, j in self.pairs)
-        outlook = tuple(b for i, j in self.pairs for b in self._outlook(ys, Gs, oi, names, i, j))
+        linear = tuple(b for i, j in self.pairs for b in self._outlook(ys, Gs, oi, names, i, j))
+        if outlook is None:
+            outlook = self.refit_outlook(point, linear)
         value = self._value(ys, Gs, oi, names)
         return DiscriminationReport(
             rivals=tuple(r.label for r in self.rivals),
             separation_sigma=math.sqrt(max(value, 0.0)),
+            robust_separation_sigma=_robust_sigma(outlook),
+            baseline_robust_separation_sigma=_robust_sigma(baseline_outlook),
             baseline_separation_sigma=(
                 math.sqrt(max(baseline_value, 0.0)) if math.isfinite(baseline_value) else math.nan
             ),
@@ -316,5 +334,42 @@ class DiscriminationObjective:
             dp = len(riv.x_log10) - len(true.x_log10)
             now = riv.bic - true.bic
             penalty = dp * (math.log(m + m_new) - math.log(max(m, 1)))
-            out.append(BicOutlook(true.label, riv.label, now, now + gain + penalty))
+            out.append(BicOutlook(true.label, riv.label, now, now + gain + penalty, now + gain + penalty))
         return out
+
+    @property
+    def can_refit(self) -> bool:
+        return all(r.problem is not None for r in self.rivals)
+
+    def refit_outlook(
+        self, point: DesignPoint, linear: tuple[BicOutlook, ...] | None = None, max_nfev: int = 30
+    ) -> tuple[BicOutlook, ...]:
+        """Expected ΔBIC(rival − true) after the design from the rivals' agreement gap (agreement.py:
+        both refitted jointly, any parameters the data so far allow); the linearised values when the
+        rivals carry no problem to refit."""
+        if linear is None:
+            rows = self._point_rows(point)
+            if rows is None:
+                return ()
+            linear = tuple(b for i, j in self.pairs for b in self._outlook(*rows, i, j))
+        if not self.can_refit:
+            return linear
+        by = {(b.true, b.rival): b for b in linear}
+        m_new = sum(len(t) for t in point.t_samples.values())
+        out = []
+        for i, j in self.pairs:
+            a, b = self.rivals[i], self.rivals[j]
+            assert a.problem is not None and b.problem is not None
+            gap = agreement_gap(a.problem, a.x_log10, b.problem, b.x_log10, point, self.noise, max_nfev=max_nfev)
+            for true, riv in ((a, b), (b, a)):
+                m = true.n_measurements
+                penalty = (len(riv.x_log10) - len(true.x_log10)) * (math.log(m + m_new) - math.log(max(m, 1)))
+                lin = by[(true.label, riv.label)]
+                out.append(replace(lin, expected=lin.current + gap + penalty, agreement=gap))
+        return tuple(out)
+
+
+def _robust_sigma(outlook: Sequence[BicOutlook]) -> float:
+    """√Δ of the worst pair's agreement gap (NaN when there are no refitted values)."""
+    gaps = [b.agreement for b in outlook if math.isfinite(b.agreement)]
+    return math.sqrt(max(min(gaps), 0.0)) if gaps else math.nan

@@ -23,17 +23,19 @@ INFEASIBLE = 1e12
 class OptimiserSettings:
     """``budget``: candidate designs evaluated in all (each one simulation with sensitivities per
     model and parameter sample); ``polish_fraction`` of it goes to the local polish; ``popsize``:
-    candidates per generation (default ``clip(4·dim, 16, 60)``); ``exchange``: exchange passes on
-    the final design's sampling times; ``search_rtol``: integrator tolerance during the search
+    candidates per generation (default ``clip(4·dim, 16, 60)``), run for the whole budget (no early
+    stop: penalised candidates would pass a relative convergence test); ``exchange``: exchange passes
+    on the final design's sampling times; ``search_rtol``: integrator tolerance during the search
     (the final design and the baseline are valued at the default 1e-6; 1e-4 changes sensitivities
-    by ~1e-4 relative and halves the cost)."""
+    by ~1e-4 relative and halves the cost); ``refit_candidates``: for discrimination, how many of
+    the best candidates are judged by refits (the final choice, :mod:`~igbt_core.design.discrimination`)."""
 
     budget: int = 1500
     polish_fraction: float = 0.15
     popsize: int | None = None
-    tol: float = 1e-3
     exchange: int = 3
     search_rtol: float = 1e-4
+    refit_candidates: int = 4
 
     def __post_init__(self) -> None:
         if not 1 <= self.budget <= 1_000_000:
@@ -53,6 +55,8 @@ class OptimiserTrace:
     n_eval: int
     generations: int
     polish_eval: int
+    population: np.ndarray  # (n, d) the last DE population (for a final re-ranking)
+    energies: np.ndarray  # (n,)
 
 
 def optimise(
@@ -75,7 +79,7 @@ def optimise(
 
     if d == 0:
         f = float(batch(np.zeros((1, 0)))[0])
-        return OptimiserTrace(np.zeros(0), f, count["n"], 0, 0)
+        return OptimiserTrace(np.zeros(0), f, count["n"], 0, 0, np.zeros((1, 0)), np.array([f]))
     free = upper > lower
     pop = settings.popsize or int(np.clip(4 * int(free.sum()), 16, 60))
     de_budget = max(pop, int(settings.budget * (1 - settings.polish_fraction)))
@@ -88,7 +92,7 @@ def optimise(
         maxiter=maxiter,
         popsize=pop,
         init=init,
-        tol=settings.tol,
+        tol=0.0,  # penalised (infeasible) energies would look "converged" to the relative test: run the budget
         rng=rng,
         polish=False,
         updating="deferred",
@@ -100,7 +104,15 @@ def optimise(
     before = count["n"]
     if polish_budget >= 2 * d and best_f < INFEASIBLE:
         best_x, best_f = _polish(batch, best_x, best_f, bounds, polish_budget)
-    return OptimiserTrace(best_x, best_f, count["n"], generations, count["n"] - before)
+    return OptimiserTrace(
+        best_x,
+        best_f,
+        count["n"],
+        generations,
+        count["n"] - before,
+        np.asarray(getattr(res, "population", best_x[None, :])),
+        np.asarray(getattr(res, "population_energies", [best_f])),
+    )
 
 
 def _initial_population(

@@ -106,12 +106,15 @@ class PartMost:
 
 @dataclass(frozen=True)
 class BicOutlook:
-    """If ``true`` is the right model: ΔBIC(``rival`` − ``true``) now and expected after the design."""
+    """If ``true`` is the right model: ΔBIC(``rival`` − ``true``) now and expected after the design
+    (``expected`` from refits when possible, ``linear`` the first-order value of criteria.py)."""
 
     true: str
     rival: str
     current: float
     expected: float
+    linear: float = math.nan
+    agreement: float = math.nan  # the pair's agreement gap Δ (agreement.py), NaN when not refitted
 
     def to_json(self) -> dict[str, Any]:
         return {
@@ -119,6 +122,8 @@ class BicOutlook:
             "against": self.rival,
             "current": _num(self.current),
             "expected": _num(self.expected),
+            "expected_linearised": _num(self.linear),
+            "agreement_gap": _num(self.agreement),
         }
 
 
@@ -129,6 +134,8 @@ class DiscriminationReport:
     rivals: tuple[str, ...]
     separation_sigma: float
     baseline_separation_sigma: float
+    robust_separation_sigma: float  # √Δ of the agreement gap (worst pair); NaN without refits
+    baseline_robust_separation_sigma: float
     pairs: tuple[tuple[str, str, float], ...]  # (i, j, separation σ)
     part_most: tuple[PartMost, ...]
     expected_delta_bic: tuple[BicOutlook, ...]
@@ -184,6 +191,8 @@ class DesignResult:
                     "rivals": list(d.rivals),
                     "separation_sigma": _num(d.separation_sigma),
                     "baseline_separation_sigma": _num(d.baseline_separation_sigma),
+                    "robust_separation_sigma": _num(d.robust_separation_sigma),
+                    "baseline_robust_separation_sigma": _num(d.baseline_robust_separation_sigma),
                     "pairs": [{"rivals": [a, b], "separation_sigma": _num(s)} for a, b, s in d.pairs],
                     "part_most": [p.to_json() for p in d.part_most],
                     "expected_delta_bic": [b.to_json() for b in d.expected_delta_bic],

@@ -70,6 +70,12 @@ def explain_discrimination(point: DesignPoint, baseline: str, report: Discrimina
         f"{report.separation_sigma:.2f} σ of noise plus prediction uncertainty (Buzzi-Ferraris), against "
         f"{report.baseline_separation_sigma:.2f} σ for {baseline}."
     )
+    if math.isfinite(report.robust_separation_sigma):
+        text += (
+            f" Refitted jointly to agree on it while still fitting the data so far, they stay "
+            f"{report.robust_separation_sigma:.2f} σ apart ({report.baseline_robust_separation_sigma:.2f} σ for the "
+            "baseline)."
+        )
     for p in report.part_most:
         if p.output:
             text += (

@@ -293,3 +293,57 @@ def test_results_are_reproducible_with_the_same_seed():
     a.pop("seconds")
     b.pop("seconds")
     assert a == b
+
+
+# --------------------------------------------------------------------------------------------- agreement gap
+
+
+def drift_model() -> ModelSpec:
+    """A rival of ``linear``: s' = a·u + c (an extra drift), y = s + b — still linear in (a, b, c)."""
+    return ModelSpec(
+        name="drift",
+        states=(State("s"), State("V")),
+        parameters=(Parameter("a", 0.01, 100.0), Parameter("b", 0.01, 100.0), Parameter("c", 1e-4, 10.0)),
+        inputs=("u",),
+        derivatives={"s": "a*u + c", "V": "u"},
+        outputs={"y": "s + b"},
+    ).validate()
+
+
+def _fitted(model, problem_data, x0):
+    from igbt_core.estimation.problem import Problem
+    from igbt_core.estimation.refinement import Tracker, local_refine
+
+    problem = Problem(model, *problem_data)
+    lo, hi = problem.log10_bounds()
+    run = local_refine(problem, np.log10(x0), lo, hi, Tracker(), max_nfev=200, tol=1e-14)
+    return problem, np.asarray(run.x)
+
+
+def test_the_agreement_gap_of_linear_rivals_equals_the_linearised_expected_delta_phi():
+    """For models linear in θ the joint refit is a quadratic problem: Δ = dᵀ(Σ + S_i + S_j)⁻¹d exactly."""
+    from igbt_core.design import expected_delta_phi
+    from igbt_core.design.agreement import agreement_gap
+    from igbt_core.estimation.problem import Measurement
+    from igbt_core.identifiability.practical import covariance, fisher_information
+
+    rng = np.random.default_rng(3)
+    exp = Experiment("E1", {"s": 0.0, "V": 1.0}, 10.0, inputs={"u": [[0.0, 4.0, 1.0], [4.0, 10.0, 0.2]]})
+    times = np.arange(1.0, 10.01, 1.0)
+    truth = 2.0 * np.minimum(times, 4.0) + 0.4 * np.maximum(times - 4.0, 0.0) + 0.5 + 0.05 * times
+    meas = [Measurement("E1", float(t), "y", float(v + SIGMA * rng.standard_normal())) for t, v in zip(times, truth)]
+    data = ([exp], meas, NOISE)
+    p_i, x_i = _fitted(linear_model(), data, [2.0, 0.5])
+    p_j, x_j = _fitted(drift_model(), data, [2.0, 0.5, 0.05])
+    point = _linear_point([2.0, 6.0, 10.0], level=0.8)
+    gap = agreement_gap(p_i, x_i, p_j, x_j, point, NOISE, max_nfev=200)
+
+    y, S = [], []
+    for prob, x in ((p_i, x_i), (p_j, x_j)):
+        sens = simulate(prob.model, 10**x, [point.experiment.with_t_out([2.0, 6.0, 10.0])], sensitivities=True)
+        y.append(sens.y[0, 0, :, 0])
+        G = sens.dy_log10()[0, 0, :, 0, :]
+        S.append(G @ covariance(fisher_information(prob.residuals_and_jacobian(x)[1])) @ G.T)
+    lin = expected_delta_phi(y[0] - y[1], np.full(3, SIGMA**2), S[0], S[1])
+    assert lin > 1.0  # the design separates them
+    assert gap == pytest.approx(lin, rel=1e-3)
