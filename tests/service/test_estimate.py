@@ -131,3 +131,24 @@ def test_the_json_body_of_an_estimate_is_served_as_computed(env: Env) -> None:
         store.put_estimate(s, env.study, 1, 1, "ok", body, None, None)
     served = env.client.get("/estimate", headers=env.h("read")).json()
     assert {k: served[k] for k in body} == body  # every field of the body is declared and served unchanged
+
+
+def test_an_unreadable_stored_state_is_rebuilt_and_the_estimate_says_why() -> None:
+    from dataclasses import replace
+
+    from igbt_core.estimation.config import StudyConfig
+    from igbt_core.estimation.problem import Measurement
+    from igbt_core.study import casestudy as cs
+    from service.compute import ReidentifyInput, run_reidentify
+
+    data = cs.load_data("noisy")
+    meas = tuple(Measurement(e, float(data[e]["t"][k]), o, float(data[e][o][k]))
+                 for e in ("AV1", "AV2") for k in range(3) for o in cs.OUTPUTS)
+    base = StudyConfig.default()
+    job = ReidentifyInput(StudyConfig(model=base.model, noise=base.noise, n_sim=60, n_ref=2),
+                          tuple(cs.experiments()), meas, state=b"\x80\x04 a truncated pickle")
+    body, state = run_reidentify(job)
+    assert body["status"] == "ok" and "could not be read" in body["state_rebuilt"]["reason"]
+    assert body["n_eval"]["screening_new_simulations"] == 2  # screened afresh
+    again, _ = run_reidentify(replace(job, state=state))
+    assert again["state_rebuilt"] is None and again["n_eval"]["screening_new_simulations"] == 0
