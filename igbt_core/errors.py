@@ -7,7 +7,10 @@ IgbtError(ValueError)        .field .message        any bad input to the core
 ├── ExperimentError                                 an experiment (``igbt_core.simulate.experiment``,
 │                                                   ``igbt_core.study.dataset.experiment_from_body``)
 ├── ConfigError                                     a study config (``igbt_core.estimation.config``)
-└── DatasetError                                    a dataset directory (``igbt_core.study.dataset``)
+├── DatasetError                                    a dataset directory (``igbt_core.study.dataset``)
+├── PredictionInputError                            parameter values or covariance of a prediction
+│                                                   (defined in ``igbt_core.estimation.online``)
+└── DesignError                                     a design request (``igbt_core.design.errors``)
 
 Callers read the attributes; nobody takes ``str(exc)`` apart. ``str(exc)`` is
 ``"<field>: <message>"`` (or the message alone when the fault is the whole input) for people.
