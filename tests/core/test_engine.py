@@ -69,13 +69,6 @@ def test_worker_death_is_survived_and_reported(client):
     client.wait_for_workers(2, timeout=60)  # the nanny restarted it
 
 
-def _fields(estimate):
-    """(objective, {parameter: value}) of an estimate (a typed ``Estimate`` or its JSON body)."""
-    if isinstance(estimate, dict):
-        return estimate["objective"], {k: v["value"] for k, v in estimate["parameters"].items()}
-    return estimate.objective, {k: v.value for k, v in estimate.parameters.items()}
-
-
 def test_online_screening_offloads_to_dask_with_identical_estimate(client, monkeypatch):
     """The Dask client is an argument (``distributed=``), never found in the environment."""
     import igbt_core.estimation.screening as screening
@@ -99,5 +92,5 @@ def test_online_screening_offloads_to_dask_with_identical_estimate(client, monke
     assert calls == []
     remote, _ = reidentify(cfg, cs.experiments(), meas, None, distributed=client)
     assert len(calls) == 2 and all(c >= 2 for c in calls)  # AV1 and AV2 screened in chunks on the cluster
-    assert _fields(remote)[0] == _fields(local)[0]
-    assert _fields(remote)[1] == _fields(local)[1]
+    assert remote.objective == local.objective
+    assert {k: v.value for k, v in remote.parameters.items()} == {k: v.value for k, v in local.parameters.items()}
