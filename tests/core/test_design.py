@@ -347,3 +347,46 @@ def test_the_agreement_gap_of_linear_rivals_equals_the_linearised_expected_delta
     lin = expected_delta_phi(y[0] - y[1], np.full(3, SIGMA**2), S[0], S[1])
     assert lin > 1.0  # the design separates them
     assert gap == pytest.approx(lin, rel=1e-3)
+
+
+def test_the_offline_loop_runs_the_plant_refits_both_rivals_and_ranks_by_bic():
+    from igbt_core.design import rival
+    from igbt_core.design.loop import Plant, run_loop
+    from igbt_core.estimation.problem import Measurement, Problem
+
+    rng = np.random.default_rng(4)
+    exp = Experiment("E1", {"s": 0.0, "V": 1.0}, 4.0, inputs={"u": [[0.0, 4.0, 1.0]]})
+    times = np.arange(0.5, 4.01, 0.5)
+    truth = 2.0 * times + 0.5 + 0.05 * times
+    meas = [Measurement("E1", float(t), "y", float(v + SIGMA * rng.standard_normal())) for t, v in zip(times, truth)]
+    data = Problem(linear_model(), [exp], meas, NOISE)
+    rivals = [
+        rival("linear", *_fitted(linear_model(), ([exp], meas, NOISE), [2.0, 0.5])),
+        rival("drift", *_fitted(drift_model(), ([exp], meas, NOISE), [2.0, 0.5, 0.05])),
+    ]
+    plant = Plant(drift_model(), np.array([2.0, 0.5, 0.05]), NOISE)
+    # a long unfed experiment: only the drift moves y, so the loop settles it in one round
+    long = DesignPoint(Experiment("long", {"s": 0.0, "V": 1.0}, 60.0), {"y": tuple(np.linspace(5.0, 60.0, 12))})
+    out = run_loop(rivals, data, plant, "drift", lambda current, rnd: long, seed=11)
+    assert out.correct and out.rounds == 1 and out.ranking == ("drift", "linear")
+    assert out.margin >= 10 and out.delta_bic[0] == pytest.approx(out.margin)
+
+
+def test_the_robust_precision_criterion_averages_over_parameter_samples():
+    from igbt_core.design import precision_objective
+    from igbt_core.estimation.problem import Measurement
+
+    rng = np.random.default_rng(5)
+    exp = Experiment("E1", {"s": 0.0, "V": 1.0}, 4.0, inputs={"u": [[0.0, 4.0, 1.0]]})
+    meas = [Measurement("E1", float(t), "y", float(2.0 * t + 0.5 + SIGMA * rng.standard_normal())) for t in (1, 2, 3)]
+    problem, x = _fitted(linear_model(), ([exp], meas, NOISE), [2.0, 0.5])
+    with pytest.raises(TypeError):
+        precision_objective(problem, x, robust=3)
+    obj = precision_objective(problem, x, robust=3, rng=np.random.default_rng(0))
+    assert obj.samples.shape == (4, 2) and np.array_equal(obj.samples[0], x)
+    point = _linear_point([2.0, 6.0, 10.0])
+    F_new = obj.design_information(point, obj.samples)
+    manual = np.mean([information_value(obj.fim_existing[k] + F_new[k], "D") for k in range(4)])
+    assert obj.evaluate_point(point) == pytest.approx(manual)
+    nominal = precision_objective(problem, x).evaluate_point(point)
+    assert nominal != pytest.approx(manual)  # the samples move the criterion
