@@ -30,8 +30,9 @@ from igbt_core.simulate import Experiment
 from .executor import ComputeExecutor
 
 __all__ = [
-    "INITIAL_MODEL_VERSION", "ComputeExecutor", "DiagnoseInput", "JobInput", "PredictInput", "ReidentifyInput",
-    "build_config", "default_config", "jsonable", "public_config", "run", "run_diagnose", "run_predict",
+    "INITIAL_MODEL_VERSION", "ComputeExecutor", "DesignInput", "DiagnoseInput", "JobInput", "PredictInput",
+    "ReidentifyInput",
+    "build_config", "default_config", "jsonable", "public_config", "run", "run_design", "run_diagnose", "run_predict",
     "run_reidentify", "stored_config", "study_config",
 ]
 
@@ -181,7 +182,32 @@ class PredictInput:
     t_grid: tuple[float, ...] | None = None
 
 
-JobInput = ReidentifyInput | DiagnoseInput | PredictInput
+@dataclass(frozen=True)
+class DesignInput:
+    """One experiment design (the ``designs`` row ``design_pk``) at the estimate ``parameters``
+    ``{name: value}`` of the study's data: ``objective`` precision|discrimination; ``criterion``
+    D|A|E|Ds (``parameters_of_interest`` for Ds); ``robust`` parameter samples (precision);
+    ``rivals`` ``(effect, target)`` (``("current", "")`` the model itself) with the diagnosis's
+    ``candidates`` ``(effect, target, {name: value})``; the decision variables and constraints
+    ``space`` (``service.designs.SpaceOptions``); the optimiser ``budget``; the ``seed``."""
+
+    config: StudyConfig
+    experiments: tuple[Experiment, ...]
+    measurements: tuple[Measurement, ...]
+    parameters: Mapping[str, float | None]
+    design_pk: int
+    objective: str
+    criterion: str
+    space: Any  # service.designs.SpaceOptions (frozen)
+    seed: int
+    budget: int = 300
+    robust: int = 0
+    parameters_of_interest: tuple[str, ...] = ()
+    rivals: tuple[tuple[str, str], ...] = ()
+    candidates: tuple[tuple[str, str, Mapping[str, float]], ...] = ()
+
+
+JobInput = ReidentifyInput | DiagnoseInput | PredictInput | DesignInput
 
 
 def run(job: JobInput, *, distributed: Any = None) -> Any:
@@ -193,6 +219,8 @@ def run(job: JobInput, *, distributed: Any = None) -> Any:
         return run_diagnose(job)
     if isinstance(job, PredictInput):
         return run_predict(job)
+    if isinstance(job, DesignInput):
+        return run_design(job)
     raise TypeError(f"not a job input: {type(job).__name__}")
 
 
@@ -246,3 +274,11 @@ def run_predict(job: PredictInput) -> dict[str, Any]:
 
     t_grid = None if job.t_grid is None else list(job.t_grid)
     return trajectory_json(online.predict(job.config, job.parameters, job.covariance_log10, job.experiment, t_grid))
+
+
+def run_design(job: DesignInput) -> tuple[str, dict[str, Any] | None, dict[str, Any] | None, float]:
+    """One design: ``(status done|failed, body, error {field, message}, seconds)``
+    (:func:`service.designs.timed`); an impossible request is the ``failed`` status, not an exception."""
+    from .designs import timed
+
+    return timed(job)

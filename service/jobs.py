@@ -27,13 +27,14 @@ from sqlalchemy.orm import Session, aliased
 from .models import Job, Study, utcnow
 
 __all__ = [
-    "DIAGNOSE", "KINDS", "REIDENTIFY", "ClaimedJob", "active_jobs", "claim", "complete", "enqueue", "fail",
+    "DESIGN", "DIAGNOSE", "KINDS", "REIDENTIFY", "ClaimedJob", "active_jobs", "claim", "complete", "enqueue", "fail",
     "heartbeat", "release", "requeue_stale", "set_started_revision",
 ]
 
 REIDENTIFY = "reidentify"
 DIAGNOSE = "diagnose"
-KINDS = (REIDENTIFY, DIAGNOSE)
+DESIGN = "design"  # requested_revision: the pk of the newest queued design (service.designs)
+KINDS = (REIDENTIFY, DIAGNOSE, DESIGN)
 
 
 @dataclass(frozen=True)

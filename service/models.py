@@ -23,7 +23,8 @@ from sqlalchemy.dialects.postgresql import JSONB
 from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column
 
 __all__ = [
-    "ApiKey", "Base", "DiagnosticsRow", "Estimate", "Experiment", "ExperimentInputs", "IdempotencyRecord", "Job",
+    "ApiKey", "Base", "DesignRow", "DiagnosticsRow", "Estimate", "Experiment", "ExperimentInputs", "IdempotencyRecord",
+    "Job",
     "Measurement", "ModelVersion", "OnlineStateRow", "Study", "utcnow",
 ]
 
@@ -222,3 +223,27 @@ class DiagnosticsRow(Base):
     error: Mapped[str | None] = mapped_column(Text, nullable=True)
     job_pk: Mapped[int | None] = mapped_column(Integer, nullable=True)
     created_at: Mapped[datetime] = mapped_column(Timestamp, default=utcnow)
+
+
+class DesignRow(Base):
+    """A requested experiment design (``POST /design``): the request, its status (queued | running |
+    done | failed), the result body (``service.designs.result_json``) or the error ``{field,
+    message}``, the seed and seconds, and the experiment it was applied to (``None``: not yet)."""
+
+    __tablename__ = "designs"
+    __table_args__ = (Index("ix_designs_study_status", "study_id", "status"),)
+
+    pk: Mapped[int] = mapped_column(Integer, primary_key=True, autoincrement=True)
+    study_id: Mapped[str] = mapped_column(ForeignKey("studies.id", ondelete="CASCADE"))
+    model_version: Mapped[int] = mapped_column(Integer)
+    revision: Mapped[int] = mapped_column(Integer)  # the data revision of the estimate designed on
+    status: Mapped[str] = mapped_column(String(16))
+    request: Mapped[dict[str, Any]] = mapped_column(JSONType)
+    body: Mapped[dict[str, Any] | None] = mapped_column(JSONType, nullable=True)
+    error: Mapped[dict[str, Any] | None] = mapped_column(JSONType, nullable=True)
+    seed: Mapped[int] = mapped_column(Integer)
+    seconds: Mapped[float | None] = mapped_column(Float, nullable=True)
+    applied_to: Mapped[str | None] = mapped_column(String(64), nullable=True)
+    job_pk: Mapped[int | None] = mapped_column(Integer, nullable=True)
+    created_at: Mapped[datetime] = mapped_column(Timestamp, default=utcnow)
+    finished_at: Mapped[datetime | None] = mapped_column(Timestamp, nullable=True)

@@ -39,9 +39,9 @@ from igbt_core.estimation.problem import Measurement
 from igbt_core.models import ModelSpec
 from igbt_core.simulate import Experiment
 
-from . import jobs, models, store
+from . import designs, jobs, models, store
 from .changes import notify_in_transaction
-from .compute import DiagnoseInput, JobInput, ReidentifyInput, run, study_config
+from .compute import DesignInput, DiagnoseInput, JobInput, ReidentifyInput, run, study_config
 from .db import make_engine, make_sessionmaker, read_session, run_migrations, write_session
 from .executor import ComputeContext, ComputeExecutor
 from .logs import configure_logging
@@ -93,6 +93,8 @@ def job_input(session: Session, plan: JobPlan) -> JobInput | None:
         return None
     config = study_config(study.config, ModelSpec.from_json(dict(mv.spec)), model_version=plan.model_version)
     exps = tuple(core_experiment(e) for e in store.list_experiments(session, plan.study_id))
+    if plan.kind == jobs.DESIGN:  # plan.revision is the design's pk; its row has the data revision
+        return design_input(session, plan, config, exps)
     meas = _measurements(store.study_measurements(session, plan.study_id, max_revision=plan.revision))
     if plan.kind == jobs.DIAGNOSE:
         est = store.get_estimate(session, plan.study_id, plan.model_version, plan.revision)
@@ -104,6 +106,24 @@ def job_input(session: Session, plan: JobPlan) -> JobInput | None:
         return DiagnoseInput(config, exps, meas, params, seed=(config.seed, int(plan.revision)))
     state = store.get_online_state(session, plan.study_id, plan.model_version)
     return ReidentifyInput(config, exps, meas, state.data if state else None)
+
+
+def design_input(session: Session, plan: JobPlan, config: Any, exps: tuple[Experiment, ...]) -> DesignInput | None:
+    """The ``designs`` row ``plan.revision`` as a typed input: every measurement stored so far,
+    at the latest ok estimate of the row's model version (and that estimate's diagnosis)."""
+    from .design_schemas import design_input_from_request
+
+    row = designs.get_design(session, plan.study_id, plan.revision)
+    if row is None or row.status != "running":
+        return None
+    meas = _measurements(store.study_measurements(session, plan.study_id))
+    est = store.latest_estimate(session, plan.study_id, row.model_version, ok_only=True)
+    body = est.body if est is not None and isinstance(est.body, dict) else {}
+    params = {n: (p.get("value") if isinstance(p, dict) else None) for n, p in (body.get("parameters") or {}).items()}
+    diag = store.get_diagnostics(session, plan.study_id, row.model_version, est.revision) if est else None
+    cands = diag.body.get("candidates", []) if diag is not None and isinstance(diag.body, dict) else []
+    candidates = tuple((c["effect"], c["target"], dict(c.get("parameters") or {})) for c in cands)
+    return design_input_from_request(row.request, config, exps, meas, params, row.pk, row.seed, candidates)
 
 
 def _compute(context: ComputeContext, job_input: JobInput, compute: Reidentify | None,
@@ -132,6 +152,8 @@ def execute_job(context: ComputeContext, job: jobs.ClaimedJob, plan: JobPlan, co
             notify_in_transaction(session, plan.study_id)
         return "nothing to do"
     result = _compute(context, job_in, compute, diagnose)
+    if isinstance(job_in, DesignInput):
+        return _store_design(write, job, plan, job_in, result)
     if isinstance(job_in, DiagnoseInput):
         status, body, state = "ok", result, None
     else:
@@ -154,6 +176,26 @@ def execute_job(context: ComputeContext, job: jobs.ClaimedJob, plan: JobPlan, co
             store.put_online_state(session, plan.study_id, plan.model_version, plan.revision, state)
         notify_in_transaction(session, plan.study_id)
     return status
+
+
+def _store_design(write: Any, job: jobs.ClaimedJob, plan: JobPlan, job_in: DesignInput, result: Any) -> str:
+    """Store a design's outcome; queue the next waiting design of the study, if any."""
+    status, body, error, seconds = result
+    with write_session(write) as session:
+        store.lock_study(session, plan.study_id)
+        if not jobs.complete(session, job, plan.revision):
+            session.rollback()
+            return "lost"
+        designs.store_result(session, job_in.design_pk, status, body, error, seconds, job.pk)
+        _requeue_designs(session, plan.study_id)
+        notify_in_transaction(session, plan.study_id)
+    return status
+
+
+def _requeue_designs(session: Session, study_id: str) -> None:
+    waiting = designs.next_queued(session, study_id)
+    if waiting is not None:
+        jobs.enqueue(session, study_id, waiting.pk, kind=jobs.DESIGN)
 
 
 class Worker:
@@ -285,6 +327,14 @@ class Worker:
         latest ok estimate of the current model version (``None`` if none, or already diagnosed)."""
         study = store.get_study(session, job.study_id)
         assert study is not None
+        if job.kind == jobs.DESIGN:
+            row = designs.next_queued(session, study.id)
+            if row is None:
+                return None
+            row.status = "running"
+            session.flush()
+            jobs.set_started_revision(session, job, row.pk)
+            return JobPlan(study.id, row.pk, row.model_version, kind=jobs.DESIGN)
         if job.kind == jobs.DIAGNOSE:
             est = store.latest_estimate(session, study.id, study.model_version, ok_only=True)
             if est is None:
@@ -320,6 +370,8 @@ class Worker:
                 if status == "failed":
                     self._store_failure(session, job.study_id, snap.revision, message, job.pk,
                                         model_version=snap.model_version, kind=snap.kind)
+                elif snap.kind == jobs.DESIGN:  # retried: the design waits again
+                    designs.store_result(session, snap.revision, "queued", None, None, None, job.pk)
             self._announce(job.study_id)
         finally:
             if self.metrics:
@@ -361,6 +413,10 @@ class Worker:
 
     def _store_failure(self, session: Any, study_id: str, revision: int, message: str, job_pk: int,
                        model_version: int | None = None, kind: str = jobs.REIDENTIFY) -> None:
+        if kind == jobs.DESIGN:
+            designs.store_result(session, revision, "failed", None, {"field": "", "message": message}, None, job_pk)
+            _requeue_designs(session, study_id)
+            return
         if kind == jobs.DIAGNOSE:
             if model_version is None:
                 model_version = store.model_version_of_revision(session, study_id, revision)

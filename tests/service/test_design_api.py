@@ -1,0 +1,140 @@
+"""``/design`` over HTTP (in-process, SQLite and PostgreSQL): propose → the worker designs it (real
+numerics, a small budget) → wait → apply creates the experiment; applying twice is a 409; bad
+input is a 4xx naming the field with nothing stored; a redesign of a running experiment replaces
+only its future inputs, and a measurement posted meanwhile is kept."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import pytest
+from service_helpers import EXPERIMENT, Env, assert_error
+from sqlalchemy import update
+
+from igbt_core.models import fedbatch
+from igbt_core.study.casestudy import case_study
+from service import Worker, store
+from service.db import write_session
+from service.models import Job
+from service.routes.design import future_inputs
+
+SMALL = {"pieces": 2, "samples": 4, "budget": 30, "seed": 3}
+
+
+def _study_with_estimate(env: Env, *, t_meas: tuple[float, ...] = (2.0, 6.0, 10.0, 14.0)) -> None:
+    """AV1 with a few measurements and an ok estimate at the case study's pseudo-true values."""
+    assert env.post("/experiments", EXPERIMENT).status_code == 201
+    rows = [{"t": t, "output": o, "value": v}
+            for t in t_meas for o, v in (("c_S", 20.0 - t), ("c_X", 3.0 + 0.5 * t))]
+    assert env.post("/experiments/AV1/measurements", {"measurements": rows}).status_code in (200, 201, 202)
+    values = dict(zip(fedbatch().parameter_names, (float(v) for v in case_study().pseudo_true_paper), strict=True))
+    body = {"status": "ok", "parameters": {n: {"value": v} for n, v in values.items()}}
+    with write_session(env.app.state.write_sessions) as s:
+        study = store.lock_study(s, env.study)
+        store.put_estimate(s, env.study, study.model_version, study.revision, "ok", body, None, None)
+        _reidentified(s)
+
+
+def _reidentified(session: Any) -> None:
+    """The queued re-identification is taken as done (the estimate was stored by hand; a design
+    job waits while a re-identification of its study is queued)."""
+    session.execute(update(Job).where(Job.kind == "reidentify", Job.status == "queued").values(status="done"))
+
+
+def _worker(env: Env) -> Worker:
+    return Worker(env.settings, engine=env.app.state.engine, worker_id="w", kinds=("design",))
+
+
+def _run(env: Env) -> None:
+    w = _worker(env)
+    try:
+        assert w.run_once()
+    finally:
+        w.executor.shutdown()
+
+
+def test_propose_wait_apply_creates_the_experiment_once(env: Env) -> None:
+    _study_with_estimate(env)
+    r = env.post("/design", {"objective": "precision", "criterion": "D", **SMALL})
+    assert r.status_code == 202, r.text
+    pk, status = r.json()["id"], r.json()["status"]
+    assert status == "queued"
+    _run(env)
+    got = env.client.get(f"/design/{pk}?wait=2", headers=env.h("read")).json()
+    assert got["status"] == "done", got
+    res = got["result"]
+    for key in ("design", "criterion", "criterion_value", "baseline_value", "gain", "ci_before", "ci_after", "text",
+                "seed", "seconds"):
+        assert key in res
+    assert set(res["design"]) >= {"id", "role", "initial_state", "inputs", "constants", "t_end", "t_samples"}
+    assert got["seed"] == 3 and res["seed"] == 3
+    listed = env.client.get("/design", headers=env.h("read")).json()
+    assert listed["count"] == 1 and listed["data"][0]["id"] == pk
+    a = env.post(f"/design/{pk}/apply", {})
+    assert a.status_code == 200, a.text
+    exp_id = a.json()["applied_to"]
+    exp = env.client.get(f"/experiments/{exp_id}", headers=env.h("read")).json()
+    assert exp["t_end"] == res["design"]["t_end"] and exp["initial_state"] == res["design"]["initial_state"]
+    before = env.snapshot()
+    assert_error(env.post(f"/design/{pk}/apply", {}), 409, "already_exists", "design_id")
+    assert env.snapshot() == before
+
+
+@pytest.mark.parametrize(("body", "status", "field"), [
+    ({"inputs": {"u_X": [0, 1]}}, 422, "inputs.u_X"),
+    ({"inputs": {"u_S": [0.2, 0.1]}}, 422, "inputs.u_S"),
+    ({"parameters": ["nope"], "criterion": "Ds"}, 422, "parameters"),
+    ({"constraints": {"bounds": {"c_S": [0, 1]}}, "initial_state": {"c_S": [10, 20]}}, 422, "constraints.bounds.c_S"),
+    ({"constraints": {"max_volume": 0.5}}, 422, "constraints.max_volume"),
+    ({"experiment_id": "AV1", "t_end": 10.0}, 422, "t_end"),
+    ({"experiment_id": "nope"}, 404, "experiment_id"),
+    ({"objective": "discrimination", "rivals": ["nonsense:r_X"]}, 422, "rivals[0]"),
+    ({"objective": "discrimination", "rivals": ["haldane:r_X"]}, 422, "rivals[0]"),
+    ({"unknown": 1}, 422, "unknown"),
+])
+def test_bad_input_is_a_4xx_naming_the_field_and_nothing_is_stored(env: Env, body: dict[str, Any], status: int,
+                                                                   field: str) -> None:
+    _study_with_estimate(env)
+    before = env.snapshot()
+    r = env.post("/design", {**SMALL, **body})
+    err = r.json()["error"]
+    assert r.status_code == status, r.text
+    assert err["field"] == field or any(d["field"] == field for d in err.get("details") or []), err
+    assert env.snapshot() == before
+
+
+def test_future_inputs_keep_the_past() -> None:
+    old = {"u_S": [[0.0, 10.0, 1.0], [10.0, 48.0, 2.0]]}
+    new = {"u_S": [[0.0, 24.0, 5.0], [24.0, 48.0, 7.0]]}
+    assert future_inputs(old, new, 14.0) == {"u_S": [[0.0, 10.0, 1.0], [10.0, 14.0, 2.0], [14.0, 24.0, 5.0],
+                                                     [24.0, 48.0, 7.0]]}
+
+
+def test_redesign_replaces_only_the_future_and_keeps_a_concurrent_measurement(env: Env) -> None:
+    _study_with_estimate(env)
+    r = env.post("/design", {"experiment_id": "AV1", "inputs": {"u_S": [0.0, 0.003]}, **SMALL})
+    assert r.status_code == 202, r.text
+    pk = r.json()["id"]
+    _run(env)
+    got = env.client.get(f"/design/{pk}?wait=2", headers=env.h("read")).json()
+    assert got["status"] == "done", got
+    # a measurement arrives while the design was being computed
+    late = {"t": 16.0, "output": "c_S", "value": 4.0}
+    assert env.post("/experiments/AV1/measurements", {"measurements": [late]}).status_code in (200, 201, 202)
+    with write_session(env.app.state.write_sessions) as s:
+        _reidentified(s)
+    old_inputs = env.client.get("/experiments/AV1", headers=env.h("read")).json()["inputs"]
+    a = env.post(f"/design/{pk}/apply", {})
+    assert a.status_code == 200, a.text
+    exp = env.client.get("/experiments/AV1", headers=env.h("read")).json()
+    assert exp["n_measurements"] == 9
+    def value(inputs: dict[str, Any], t: float) -> float:
+        return sum(v for a_, b_, v in inputs.get("u_S", []) if a_ < t < b_)
+    for t in np.linspace(0.1, 15.9, 40):  # the past up to the latest measurement (t = 16) is unchanged
+        assert value(exp["inputs"], t) == pytest.approx(value(old_inputs, t))
+    designed = got["result"]["design"]["inputs"]
+    for t in (20.0, 30.0, 40.0):
+        assert value(exp["inputs"], t) == pytest.approx(value(designed, t))
+    hist = env.client.get("/experiments/AV1/inputs", headers=env.h("read")).json()
+    assert len(hist["history"]) >= 1
