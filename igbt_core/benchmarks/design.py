@@ -353,15 +353,17 @@ def fitted_rivals(case: PairCase, data: Problem, seed: int) -> tuple[Rival, ...]
     return tuple(out)
 
 
-def fixed_variants(case: PairCase, objective: DiscriminationObjective) -> list[tuple[str, DesignPoint, float]]:
+def fixed_variants(case: PairCase, objective: DiscriminationObjective) -> list[tuple[str, DesignPoint, float, float]]:
     """The diagnosis's fixed perturbations of the fit experiments (``experiment_variants``), each
-    sampled at the case's count of evenly spaced times, with their robust separation √Δ (σ)."""
+    sampled at the case's count of evenly spaced times, with their linearised (Buzzi-Ferraris) and
+    robust (agreement gap) separations √T and √Δ in σ."""
     count = case.space.sampling.count
     out = []
     for desc, e in experiment_variants(case.base, case.experiments):
         times = uniform_times(e.t0, e.t_end, count)
         point = DesignPoint(e.with_t_out(()), {o: times for o in case.space.sampling.outputs})
-        out.append((desc, point, _robust(objective, point)))
+        linear = float(np.sqrt(max(objective.evaluate_point(point), 0.0)))
+        out.append((desc, point, linear, _robust(objective, point)))
     return out
 
 
@@ -370,19 +372,30 @@ def _robust(objective: DiscriminationObjective, point: DesignPoint) -> float:
     return float(np.sqrt(max(min(gaps), 0.0))) if gaps and all(np.isfinite(gaps)) else float("nan")
 
 
-def _best_variant(case: PairCase, objective: DiscriminationObjective) -> tuple[str, DesignPoint, float]:
-    return max(fixed_variants(case, objective), key=lambda v: v[2] if np.isfinite(v[2]) else -np.inf)
+def _best(variants: list[tuple[str, DesignPoint, float, float]], k: int) -> tuple[str, DesignPoint, float, float]:
+    """The variant with the largest separation ``v[k]`` (k = 2: linearised, 3: robust)."""
+
+    def key(v: tuple[str, DesignPoint, float, float]) -> float:
+        x = float(v[k])  # type: ignore[arg-type]
+        return x if np.isfinite(x) else -np.inf
+
+    return max(variants, key=key)
 
 
 def bench_pair(
     case: PairCase, seed: int = 0, budget: int = 800, loop_seeds: int = 10, loop_budget: int = 400
 ) -> dict[str, Any]:
-    """One pair: the optimised design against the best fixed variant (robust separation), then both
-    closed loops (the plant runs the design with noise, both rivals refitted, ΔBIC)."""
+    """One pair: the optimised design against the fixed variants — ``separation_sigma``,
+    ``fixed_variant_sigma`` and ``ratio`` in the linearised Buzzi-Ferraris σ (the best variant by it),
+    ``robust_*`` by the agreement gap (the best variant by it, also the design's baseline and the
+    fixed-variant loop's experiment) — then both closed loops (the plant runs the experiment with
+    noise, both rivals refitted, ΔBIC after each round)."""
     data = pair_data(case, seed)
     rivals = fitted_rivals(case, data, seed)
     objective = DiscriminationObjective(rivals, case.plant.noise)
-    desc, vpoint, vsep = _best_variant(case, objective)
+    variants = fixed_variants(case, objective)
+    desc, vpoint, _, vrobust = _best(variants, 3)  # the strongest variant: best worst-case separation
+    vlinear = _best(variants, 2)
     t0 = time.perf_counter()
     result = design_experiment(
         objective,
@@ -413,7 +426,7 @@ def bench_pair(
     def variant(current: Any, rnd: int) -> DesignPoint:
         if rnd == 1:
             return vpoint
-        return _best_variant(case, DiscriminationObjective(tuple(current), case.plant.noise))[1]
+        return _best(fixed_variants(case, DiscriminationObjective(tuple(current), case.plant.noise)), 3)[1]
 
     loops = {
         name: [run_loop(rivals, data, case.plant, true, propose, 1000 + s) for s in range(loop_seeds)]
@@ -424,16 +437,22 @@ def bench_pair(
         "rivals": [r.label for r in rivals],
         "true": true,
         "current_delta_bic": rivals[1].bic - rivals[0].bic,
-        "separation_sigma": d.robust_separation_sigma,
-        "fixed_variant_sigma": vsep,
+        "separation_sigma": d.separation_sigma,
+        "fixed_variant_sigma": vlinear[2],
+        "ratio": d.separation_sigma / vlinear[2] if vlinear[2] > 0 else None,
+        "fixed_variant_linear_best": vlinear[0],
+        "robust_separation_sigma": d.robust_separation_sigma,
+        "fixed_variant_robust_sigma": vrobust,
+        "robust_ratio": d.robust_separation_sigma / vrobust if vrobust > 0 else None,
         "fixed_variant": desc,
-        "ratio": d.robust_separation_sigma / vsep if vsep > 0 else None,
-        "separation_sigma_linearised": d.separation_sigma,
-        "fixed_variant_sigma_linearised": d.baseline_separation_sigma,
-        "ratio_linearised": d.separation_sigma / d.baseline_separation_sigma if d.baseline_separation_sigma else None,
+        "fixed_variants": [{"variant": v[0], "sigma": v[2], "robust_sigma": v[3]} for v in variants],
         "expected_delta_bic": [b.to_json() for b in d.expected_delta_bic],
         "part_most": [p.to_json() for p in d.part_most],
         "loop_correct": sum(o.correct for o in loops["design"]) if loop_seeds else None,
+        "loop_median_delta_bic": float(np.median([o.delta_bic[0] for o in loops["design"]])) if loop_seeds else None,
+        "fixed_variant_loop_median_delta_bic": (
+            float(np.median([o.delta_bic[0] for o in loops["fixed_variant"]])) if loop_seeds else None
+        ),
         "loop_seeds": loop_seeds or None,
         "loop_rounds": [o.rounds for o in loops["design"]],
         "loop_delta_bic": [[round(v, 2) for v in o.delta_bic] for o in loops["design"]],

@@ -106,8 +106,10 @@ class PartMost:
 
 @dataclass(frozen=True)
 class BicOutlook:
-    """If ``true`` is the right model: ΔBIC(``rival`` − ``true``) now and expected after the design
-    (``expected`` from refits when possible, ``linear`` the first-order value of criteria.py)."""
+    """If ``true`` is the right model: ΔBIC(``rival`` − ``true``) now and after the design —
+    ``expected`` from the agreement gap when the rivals can be refitted (a worst case over the
+    parameters the data so far allow: at least this much), ``linear`` the first-order expectation
+    of criteria.py (optimistic where the rivals are extrapolated)."""
 
     true: str
     rival: str

@@ -88,8 +88,9 @@ def explain_discrimination(point: DesignPoint, baseline: str, report: Discrimina
         )
     decisive = all(b.expected >= 10 for b in report.expected_delta_bic)
     text += (
-        " One such experiment is expected to settle the question (ΔBIC ≥ 10 either way)."
+        " One such experiment should settle the question (ΔBIC ≥ 10 either way, in the worst case)."
         if decisive
-        else " One such experiment may not settle it (expected ΔBIC < 10 for some outcome): plan a second."
+        else " In the worst case over the parameters the data allow, one such experiment may not settle it "
+        "(ΔBIC < 10 for some outcome): plan a second."
     )
     return text
