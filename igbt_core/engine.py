@@ -65,8 +65,13 @@ def execute(
     retries: int = 3,
     report: ExecutionReport | None = None,
     client: Any = None,
+    mp_context: Any = None,
 ) -> Iterator[tuple[int, Any]]:
-    """Yield ``(i, fn(tasks[i]))`` for every task, in completion order."""
+    """Yield ``(i, fn(tasks[i]))`` for every task, in completion order.
+
+    ``mp_context``: the ``multiprocessing`` context of the ``"processes"`` pool (e.g. spawn, for
+    callers whose process already runs threads); tasks not yet started are cancelled when the
+    caller stops iterating or a task fails."""
     rep = report if report is not None else ExecutionReport(backend=str(scheduler))
     rep.backend = str(scheduler if client is None else "dask")
     rep.tasks = len(tasks)
@@ -77,10 +82,15 @@ def execute(
                 yield i, fn(task)
             return
         if client is None and scheduler == "processes":
-            with ProcessPoolExecutor(max_workers=workers) as pool:
+            with ProcessPoolExecutor(max_workers=workers, mp_context=mp_context) as pool:
                 futures = {pool.submit(fn, task): i for i, task in enumerate(tasks)}
-                for fut in as_completed(futures):
-                    yield futures[fut], fut.result()
+                try:
+                    for fut in as_completed(futures):
+                        yield futures[fut], fut.result()
+                except BaseException:
+                    for fut in futures:
+                        fut.cancel()
+                    raise
             return
         yield from _execute_dask(fn, tasks, scheduler, workers, retries, rep, client)
     finally:

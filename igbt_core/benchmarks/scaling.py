@@ -34,9 +34,9 @@ def _noop(x: int) -> int:
 
 def _records(out: Path) -> dict[tuple[str, str, int], Any]:
     """The run records without their timing fields (what must not depend on the backend)."""
-    from igbt_core.study.reproduce import TIMING_FIELDS, _read_records
+    from igbt_core.study.reproduce import TIMING_FIELDS, read_records
 
-    recs = _read_records(out / "runs.jsonl")
+    recs = read_records(out / "runs.jsonl")
     return {k: {f: v for f, v in r.items() if f not in TIMING_FIELDS} for k, r in recs.items()}
 
 
