@@ -6,6 +6,7 @@ import argparse
 import sys
 from collections.abc import Sequence
 
+from service import design_cli
 from service.cli._common import Command
 from service.cli.analysis import DIAGNOSE, IDENTIFIABILITY
 from service.cli.bench import COMMAND as BENCH
@@ -15,8 +16,7 @@ from service.cli.study import CASESTUDY, FIT, REPRODUCE
 __all__ = ["COMMANDS", "Command", "build_parser", "main"]
 
 #: every subcommand, in the order of ``igbt --help``. Adding one is this one place: a module with
-#: ``add_parser(subparsers) -> ArgumentParser`` and ``run(args) -> int``, and its entry here
-#: (``igbt design`` from ``service/design_cli.py``: ``Command("design", design_cli.add_parser, design_cli.run)``).
+#: ``add_parser(subparsers) -> ArgumentParser`` and ``run(args) -> int``, and its entry here.
 COMMANDS: tuple[Command, ...] = (
     IDENTIFIABILITY,
     BENCH,
@@ -29,6 +29,7 @@ COMMANDS: tuple[Command, ...] = (
     ADMIN,
     REPLAY,
     DEMO,
+    Command("design", design_cli.add_parser, design_cli.run),
 )
 
 

@@ -1,4 +1,4 @@
-"""``igbt bench {simulate,service,improve,scaling}``: figures with a baseline measured in the same run."""
+"""``igbt bench {simulate,service,improve,scaling,design}``: figures with a baseline measured in the same run."""
 
 from __future__ import annotations
 
@@ -128,12 +128,20 @@ def _service(args: argparse.Namespace) -> tuple[dict[str, Any], Callable[[dict[s
     return data, _human_service
 
 
+# ----------------------------------------------------------------------------- design
+def _design(args: argparse.Namespace) -> tuple[dict[str, Any], Callable[[dict[str, Any]], str]]:
+    from igbt_core.benchmarks.design import bench_design
+
+    return bench_design(seed=args.seed), lambda d: json.dumps(d, indent=1, default=float)
+
+
 #: benchmark name → runner returning (JSON result, human formatter); the order is the CLI's
 _BENCHMARKS: dict[str, Callable[[argparse.Namespace], tuple[dict[str, Any], Callable[[dict[str, Any]], str]]]] = {
     "simulate": _simulate,
     "service": _service,
     "improve": _improve,
     "scaling": _scaling,
+    "design": _design,
 }
 
 
