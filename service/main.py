@@ -64,9 +64,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         listener = PgListener(settings.database_url, app.state.changes).start() if not is_sqlite(engine) else None
         app.state.pg_listener = listener
         if settings.inprocess_worker:
-            # two lanes when diagnosis has its own: a long diagnosis never delays re-identification
+            # two lanes when diagnosis has its own: a long diagnosis (or design) never delays re-identification
             lanes: list[tuple[str, ...] | None] = (
-                [(jobs.REIDENTIFY,), (jobs.DIAGNOSE,)] if settings.inprocess_diagnosis_lane else [None])
+                [(jobs.REIDENTIFY,), (jobs.DIAGNOSE, jobs.DESIGN)] if settings.inprocess_diagnosis_lane else [None])
             def on_change(study_id: str) -> None:  # a job's state changed (claimed, stored, failed)
                 app.state.changes.notify(study_id)
                 for w in app.state.workers:  # a diagnosis may wait for that re-identification

@@ -27,6 +27,8 @@ from ._exceptions import UnprocessableEntityError as UnprocessableEntityError
 from ._exceptions import ValidationError as ValidationError
 from ._exceptions import WaitTimeoutError as WaitTimeoutError
 from ._models import ApiKey as ApiKey
+from ._models import Design as Design
+from ._models import DesignList as DesignList
 from ._models import Diagnostics as Diagnostics
 from ._models import Estimate as Estimate
 from ._models import Experiment as Experiment
@@ -59,6 +61,8 @@ __all__ = [
     "BadRequestError",
     "Client",
     "ConflictError",
+    "Design",
+    "DesignList",
     "Diagnostics",
     "Estimate",
     "Experiment",

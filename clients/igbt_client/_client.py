@@ -11,6 +11,7 @@ import httpx
 from ._base_client import AsyncAPIClient, SyncAPIClient, Timeout
 from ._models import Estimate, Inputs, Prediction
 from ._resources import (
+    AsyncDesignResource,
     AsyncDiagnosticsResource,
     AsyncEstimateResource,
     AsyncExperiments,
@@ -18,6 +19,7 @@ from ._resources import (
     AsyncMeasurements,
     AsyncModelResource,
     AsyncStudyResource,
+    DesignResource,
     DiagnosticsResource,
     EstimateResource,
     Experiments,
@@ -49,6 +51,7 @@ class Client(SyncAPIClient):
     study: StudyResource
     keys: KeysResource
     diagnostics: DiagnosticsResource
+    design: DesignResource
 
     def __init__(self, base_url: str | httpx.URL | None = None, api_key: str | None = None, *,
                  timeout: Timeout | None = None, max_retries: int | None = None, retry: RetryPolicy | None = None,
@@ -63,6 +66,7 @@ class Client(SyncAPIClient):
         self.study = StudyResource(self)
         self.keys = KeysResource(self)
         self.diagnostics = DiagnosticsResource(self)
+        self.design = DesignResource(self)
 
     def predict(self, experiment_id: str, inputs: Inputs | None = None, *, t_end: float | None = None,
                 t_grid: Sequence[float] | None = None) -> Prediction:
@@ -102,6 +106,7 @@ class AsyncClient(AsyncAPIClient):
     study: AsyncStudyResource
     keys: AsyncKeysResource
     diagnostics: AsyncDiagnosticsResource
+    design: AsyncDesignResource
 
     def __init__(self, base_url: str | httpx.URL | None = None, api_key: str | None = None, *,
                  timeout: Timeout | None = None, max_retries: int | None = None, retry: RetryPolicy | None = None,
@@ -116,6 +121,7 @@ class AsyncClient(AsyncAPIClient):
         self.study = AsyncStudyResource(self)
         self.keys = AsyncKeysResource(self)
         self.diagnostics = AsyncDiagnosticsResource(self)
+        self.design = AsyncDesignResource(self)
 
     async def predict(self, experiment_id: str, inputs: Inputs | None = None, *, t_end: float | None = None,
                       t_grid: Sequence[float] | None = None) -> Prediction:

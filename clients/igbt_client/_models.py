@@ -15,7 +15,8 @@ if TYPE_CHECKING:
     import pandas
 
 __all__ = [
-    "ApiKey", "CandidateEffect", "DiagnosisBaseline", "DiagnosisFailure", "DiagnosisTests", "Diagnostics",
+    "ApiKey", "CandidateEffect", "Design", "DesignList", "DiagnosisBaseline", "DiagnosisFailure", "DiagnosisTests",
+    "Diagnostics",
     "Discrimination", "Estimate", "Experiment", "ExperimentList", "InputHistory", "InputsVersion", "Job",
     "MaxDifference", "Measurement", "MeasurementAck", "MeasurementList", "MeasurementRecord", "Model", "ModelChange",
     "ModelVersion", "ModelVersionList", "NewParameter", "ParameterEstimate", "Prediction", "RankingSettings",
@@ -487,3 +488,36 @@ class ApiKey(BaseResponse):
     role: str
     label: str = ""
     secret: str
+
+
+# ------------------------------------------------------------------------------------------ design
+class Design(BaseResponse):
+    """A proposed experiment (``POST /design``). ``status``: ``queued``, ``running``, ``done`` or
+    ``failed`` (``error`` ``{field, message}`` says why). When done, ``result`` holds the answer:
+    ``design`` (a ``POST /experiments`` body plus ``t_samples``), ``criterion``, ``criterion_value``,
+    ``baseline_value``, ``gain``, ``ci_before``/``ci_after`` (precision) or ``separation_sigma``,
+    ``predictions`` and ``part_most`` (discrimination), ``text``, ``seed``, ``seconds``.
+    ``applied_to``: the experiment it was applied to (``None``: not yet)."""
+
+    id: int
+    status: str
+    objective: str = "precision"
+    model_version: int | None = None
+    revision: int | None = None
+    request: dict[str, Any] = Field(default_factory=dict)
+    result: dict[str, Any] | None = None
+    error: dict[str, Any] | None = None
+    seed: int | None = None
+    seconds: float | None = None
+    applied_to: str | None = None
+    created_at: datetime | None = None
+    finished_at: datetime | None = None
+
+    @property
+    def done(self) -> bool:
+        return self.status in ("done", "failed")
+
+
+class DesignList(BaseResponse):
+    data: list[Design] = Field(default_factory=list)
+    count: int = 0

@@ -12,7 +12,8 @@ from igbt_client import replay
 
 PUBLIC = [
     "APIConnectionError", "APIResponseValidationError", "APIStatusError", "APITimeoutError", "ApiKey", "AsyncClient",
-    "AuthenticationError", "BadRequestError", "Client", "ConflictError", "Diagnostics", "Estimate", "Experiment",
+    "AuthenticationError", "BadRequestError", "Client", "ConflictError", "Design", "DesignList",
+    "Diagnostics", "Estimate", "Experiment",
     "ExperimentList", "IgbtError", "InputHistory", "InputsVersion", "InternalServerError", "Job", "Measurement",
     "MeasurementAck", "MeasurementList", "MeasurementRecord", "Model", "ModelVersion", "ModelVersionList",
     "NotFoundError", "ParameterEstimate", "PayloadTooLargeError", "PermissionDeniedError", "Prediction",

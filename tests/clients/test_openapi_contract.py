@@ -21,6 +21,8 @@ CLIENT_MODEL: dict[str, type[BaseModel]] = {
     "ApiKeyPublic": ig.ApiKey,
     "BaselinePublic": _models.DiagnosisBaseline,  # a part of DiagnosticsPublic
     "CandidatePublic": _models.CandidateEffect,  # a part of DiagnosticsPublic
+    "DesignPublic": ig.Design,
+    "DesignsPublic": ig.DesignList,
     "DiagnosisTestsPublic": _models.DiagnosisTests,  # a part of DiagnosticsPublic
     "DiagnosticsPublic": ig.Diagnostics,
     "DiscriminationPublic": _models.Discrimination,  # a part of DiagnosticsPublic

@@ -1,5 +1,6 @@
 """Resources as nouns with verbs: ``client.experiments.create(...)``, ``client.estimate.wait(...)``."""
 
+from .design import AsyncDesignResource, DesignResource
 from .estimate import AsyncEstimateResource, EstimateResource
 from .experiments import AsyncExperiments, Experiments
 from .measurements import AsyncMeasurements, Measurements
@@ -14,7 +15,8 @@ from .study import (
 )
 
 __all__ = [
-    "AsyncDiagnosticsResource", "AsyncEstimateResource", "AsyncExperiments", "AsyncKeysResource",
-    "AsyncMeasurements", "AsyncModelResource", "AsyncStudyResource", "DiagnosticsResource", "EstimateResource",
+    "AsyncDesignResource", "AsyncDiagnosticsResource", "AsyncEstimateResource", "AsyncExperiments", "AsyncKeysResource",
+    "AsyncMeasurements", "AsyncModelResource", "AsyncStudyResource", "DesignResource", "DiagnosticsResource",
+    "EstimateResource",
     "Experiments", "KeysResource", "Measurements", "ModelResource", "StudyResource",
 ]
