@@ -241,76 +241,25 @@ def _discrimination(problem: Any, improvement: Any, wanted: list[tuple[str, str]
 
 # --------------------------------------------------------------------------------------------- the space
 def _space(args: argparse.Namespace, spec: Any, ds: Any) -> tuple[Any, Any, Any]:
-    """Design space, constraints and baseline from the arguments and the dataset."""
-    from igbt_core.design import (
-        Baseline,
-        Constraints,
-        DesignError,
-        DesignPoint,
-        DesignSpace,
-        SamplingPlan,
-        uniform_times,
-    )
+    """Design space, constraints and baseline from the arguments and the dataset
+    (:func:`service.designs.design_space`, as the service's ``design`` job)."""
+    from igbt_core.design import DesignError
 
-    fit = [e for e in ds.experiments if e.role == "fit"] or list(ds.experiments)
-    if args.baseline is not None:
-        ref = next((e for e in ds.experiments if e.id == args.baseline), None)
-        if ref is None:
-            raise DesignError(f"no experiment {args.baseline!r} in the dataset", field="baseline")
-    else:
-        ref = fit[-1]
-    measured = {m.output for m in ds.measurements if m.experiment_id == ref.id} or set(spec.outputs)
-    outputs = tuple(o for o in spec.outputs if o in measured)
-    n_times = len({m.t for m in ds.measurements if m.experiment_id == ref.id}) or 12
-    samples = args.samples if args.samples is not None else max(1, min(n_times, 200))
-    t_end = args.t_end if args.t_end is not None else ref.t_end
-    inputs = _input_ranges(args, spec, ds)
-    pieces = args.pieces if args.pieces is not None else (10 if inputs else 0)
-    ids = {e.id for e in ds.experiments}
-    new_id = next(f"design_{k}" for k in range(1, len(ids) + 2) if f"design_{k}" not in ids)
-    from dataclasses import replace
+    from .designs import SpaceOptions, design_space
 
-    template = replace(ref, id=new_id, role="fit", inputs={} if pieces else dict(ref.inputs), t_out=(), t0=0.0)
+    if args.baseline is not None and not any(e.id == args.baseline for e in ds.experiments):
+        raise DesignError(f"no experiment {args.baseline!r} in the dataset", field="baseline")
     window = _range(f"window={args.window}", "sampling")[1] if args.window else None
-    plan = SamplingPlan(outputs, samples, args.min_spacing, window, not args.separate_sampling)
-    space = DesignSpace(template, t_end, plan, pieces, inputs if pieces else (), _initial_ranges(args, spec, ref))
-    constraints = Constraints(
-        max_volume=args.max_volume,
-        volume=args.volume,
-        bounds=dict(_range(b, "constraints.bounds") for b in args.bound),
-        total_input=dict(_cap(c) for c in args.total_input),
+    opts = SpaceOptions(
+        t_end=args.t_end, samples=args.samples, pieces=args.pieces,
+        initial=tuple((n, lo, hi) for n, (lo, hi) in (_range(t, "initial_state") for t in args.initial)),
+        inputs=tuple((n, lo, hi) for n, (lo, hi) in (_range(t, "inputs") for t in args.input)),
+        min_spacing=args.min_spacing, window=window, shared_sampling=not args.separate_sampling,
+        max_volume=args.max_volume, volume=args.volume,
+        bounds=tuple((n, lo, hi) for n, (lo, hi) in (_range(b, "constraints.bounds") for b in args.bound)),
+        total_input=tuple(_cap(c) for c in args.total_input), reference=args.baseline,
     )
-    times = uniform_times(ref.t0, ref.t_end, samples)
-    baseline = Baseline(
-        f"repeating {ref.id} ({samples} even samples)", DesignPoint(ref.with_t_out(()), {o: times for o in outputs})
-    )
-    return space, constraints, baseline
-
-
-def _input_ranges(args: argparse.Namespace, spec: Any, ds: Any) -> tuple[Any, ...]:
-    from igbt_core.design import InputRange
-
-    given = dict(_range(t, "inputs") for t in args.input)
-    out = [InputRange(n, lo, hi) for n, (lo, hi) in given.items()]
-    for name in spec.inputs:
-        if name in given:
-            continue
-        levels = [float(v) for e in ds.experiments for _, _, v in e.inputs.get(name, [])]
-        if levels and max(levels) > 0:
-            out.append(InputRange(name, 0.0, 3.0 * max(levels)))
-    return tuple(out)
-
-
-def _initial_ranges(args: argparse.Namespace, spec: Any, ref: Any) -> dict[str, tuple[float, float]]:
-    given = dict(_range(t, "initial_state") for t in args.initial)
-    out: dict[str, tuple[float, float]] = {}
-    for key, v in ref.initial_state.items():
-        if key in given:
-            continue
-        if key in spec.outputs and key not in spec.state_names and float(v) > 0:
-            out[key] = (float(v) / 4.0, 4.0 * float(v))
-    out.update(given)
-    return out
+    return design_space(spec, ds.experiments, ds.measurements, opts)
 
 
 def _human(d: dict[str, Any]) -> str:
