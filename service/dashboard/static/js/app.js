@@ -533,7 +533,7 @@ function renderEstimate() {
     el('td', {}, fmtRange(p.prior_bounds)),
     el('td', {}, fmtRange(p.tightened_bounds)),
     el('td', {}, (p.identifiable_from || []).join(', ') || '—'),
-    el('td', {}, p.practically_identifiable === undefined ? '—' : (p.practically_identifiable ? 'yes' : 'no'))));
+    el('td', {}, p.practically_identifiable == null ? '—' : (p.practically_identifiable ? 'yes' : 'no'))));
   $('params-table').replaceChildren(el('caption', {}, `Parameters (estimate r${e.revision}, model v${e.model_version}; `
                                                        + '* = CI clipped to the prior box)'), head, el('tbody', {}, rows));
   draw($('params-chart'), paramsFigure(params));
