@@ -12,7 +12,7 @@ import secrets
 import time
 from typing import Annotated, Any
 
-from fastapi import APIRouter, Query, Request, status
+from fastapi import APIRouter, Path, Query, Request, status
 from fastapi.concurrency import run_in_threadpool
 from sqlalchemy.orm import Session
 
@@ -31,6 +31,7 @@ from ..validation import check_past_unchanged, validate_experiment
 from ._common import change_version, experiment_public, spec_of, wait_for_change, wake_worker
 
 router = APIRouter(prefix="/design", tags=["design"], responses=error_responses(422))
+DesignId = Annotated[int, Path(ge=1, le=2**31 - 1, description="the design's id")]
 
 
 def public(row: DesignRow) -> DesignPublic:
@@ -115,7 +116,7 @@ def _check_rivals(session: Session, study: Study, spec: ModelSpec, req: DesignCr
 
 # --------------------------------------------------------------------------------------- routes
 @router.post("", status_code=status.HTTP_202_ACCEPTED, response_model=DesignPublic,
-             responses=error_responses(401, 403, 404, 409, 413, 422))
+             responses=error_responses(400, 401, 403, 404, 409, 413, 422))
 def propose(body: DesignCreate, principal: WriteAuth, writer: WriterDep, request: Request) -> DesignPublic:
     """Queue a design (202 ``{"id", "status", …}``); ``GET /design/{id}?wait=S`` for the answer."""
     with write_session(writer) as session:
@@ -147,7 +148,7 @@ def _load(request: Request, study_id: str, pk: int) -> DesignPublic:
 
 
 @router.get("/{design_id}", response_model=DesignPublic, responses=error_responses(401, 404))
-async def read(design_id: int, request: Request, principal: ReadAuth, settings: SettingsDep,
+async def read(design_id: DesignId, request: Request, principal: ReadAuth, settings: SettingsDep,
                wait: Annotated[float, Query(ge=0, le=3600, allow_inf_nan=False,
                                             description="seconds to long-poll (capped)")] = 0.0) -> DesignPublic:
     """The design; with ``wait=S`` long-polls up to S seconds (capped) until it is done or failed."""
@@ -160,8 +161,9 @@ async def read(design_id: int, request: Request, principal: ReadAuth, settings: 
         await wait_for_change(request, principal.study_id, since, deadline)
 
 
-@router.post("/{design_id}/apply", response_model=DesignPublic, responses=error_responses(401, 403, 404, 409, 422))
-def apply(design_id: int, principal: WriteAuth, writer: WriterDep, models: ModelsDep,
+@router.post("/{design_id}/apply", response_model=DesignPublic,
+             responses=error_responses(400, 401, 403, 404, 409, 422))
+def apply(design_id: DesignId, principal: WriteAuth, writer: WriterDep, models: ModelsDep,
           request: Request) -> DesignPublic:
     """Create the proposed experiment, or for a redesign replace only the FUTURE inputs of the
     running experiment (the past stays as measured: 409 ``immutable_past`` otherwise). Applying

@@ -138,3 +138,39 @@ def test_redesign_replaces_only_the_future_and_keeps_a_concurrent_measurement(en
         assert value(exp["inputs"], t) == pytest.approx(value(designed, t))
     hist = env.client.get("/experiments/AV1/inputs", headers=env.h("read")).json()
     assert len(hist["history"]) >= 1
+
+
+@pytest.mark.slow
+def test_discrimination_between_the_model_and_a_diagnosed_candidate(env: Env) -> None:
+    """Rivals from the stored diagnosis (``haldane:r_X`` at its fitted values) against ``current``:
+    the answer has the separation, each rival's predictions with bands and where they part most."""
+    _study_with_estimate(env)
+    values = dict(zip(fedbatch().parameter_names, (float(v) for v in case_study().pseudo_true_paper), strict=True))
+    cand = {"effect": "haldane", "target": "r_X", "parameters": values | {"K_ISX": 5.0}}
+    with write_session(env.app.state.write_sessions) as s:
+        study = store.lock_study(s, env.study)
+        store.put_diagnostics(s, env.study, study.model_version, study.revision, "ok", {"candidates": [cand]}, None,
+                              None)
+    r = env.post("/design", {"objective": "discrimination", "rivals": ["current", "haldane:r_X"],
+                             "inputs": {"u_S": [0.0, 0.003]}, **SMALL})
+    assert r.status_code == 202, r.text
+    _run(env)
+    got = env.client.get(f"/design/{r.json()['id']}?wait=2", headers=env.h("read")).json()
+    assert got["status"] == "done", got
+    res = got["result"]
+    assert res["objective"] == "discrimination" and len(res["rivals"]) == 2
+    assert res["separation_sigma"] is not None and res["part_most"] and len(res["predictions"]) == 2
+    assert {"mean", "lower", "upper"} <= set(next(iter(res["predictions"][0]["outputs"].values())))
+
+
+def test_what_only_the_numerics_find_is_the_failed_status_with_the_field(env: Env) -> None:
+    _study_with_estimate(env)
+    body = {"initial_state": {"c_X": [3.0, 3.0]}, "constraints": {"bounds": {"c_X": [0.0, 3.05]}},
+            "inputs": {"u_S": [0.0, 0.003]}, **SMALL}
+    r = env.post("/design", body)
+    assert r.status_code == 202, r.text
+    _run(env)
+    got = env.client.get(f"/design/{r.json()['id']}?wait=2", headers=env.h("read")).json()
+    assert got["status"] == "failed" and got["result"] is None, got
+    assert got["error"]["field"] == "constraints" and got["error"]["message"]
+    assert_error(env.post(f"/design/{got['id']}/apply", {}), 409, "conflict", "status")
