@@ -83,9 +83,13 @@ def explain_discrimination(point: DesignPoint, baseline: str, report: Discrimina
                 f"({p.noise_sigma:.1f} σ of noise, {p.sigma:.1f} σ with their prediction uncertainty)."
             )
     for b in report.expected_delta_bic:
-        text += (
-            f" If {b.true} is right, ΔBIC against {b.rival} should go from {b.current:.1f} to about {b.expected:.1f}."
-        )
+        if math.isfinite(b.agreement):
+            text += (
+                f" If {b.true} is right, ΔBIC against {b.rival} goes from {b.current:.1f} to at least "
+                f"{b.expected:.1f} (linearised expectation {b.linear:.1f})."
+            )
+        else:
+            text += f" If {b.true} is right, ΔBIC against {b.rival} should go from {b.current:.1f} to {b.expected:.1f}."
     decisive = all(b.expected >= 10 for b in report.expected_delta_bic)
     text += (
         " One such experiment should settle the question (ΔBIC ≥ 10 either way, in the worst case)."
