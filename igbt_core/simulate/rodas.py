@@ -19,12 +19,21 @@ enters the outputs or sensitivities. Every task returns a status code, never an 
 from __future__ import annotations
 
 import math
-from enum import IntEnum
 
 import numpy as np
 from numba import njit, prange, types
 
 from igbt_core.simulate._signatures import FT_DJAC, FT_DOUT, FT_JAC, FT_JACP, FT_OUT, FT_RHS
+from igbt_core.simulate.status import (
+    STATUS,
+    STATUS_NEGATIVE_STATE,
+    STATUS_NON_FINITE,
+    STATUS_OK,
+    STATUS_SINGULAR,
+    STATUS_STEP_CAP,
+    STATUS_STEP_UNDERFLOW,
+    Status,
+)
 
 __all__ = [
     "integrate_batch",
@@ -38,40 +47,6 @@ __all__ = [
     "STATUS_NEGATIVE_STATE",
     "STATUS_SINGULAR",
 ]
-
-# status codes of one (sample, experiment) task: plain ints, which numba compiles as constants
-STATUS_OK = 0
-STATUS_STEP_CAP = 1
-STATUS_STEP_UNDERFLOW = 2
-STATUS_NON_FINITE = 3
-STATUS_NEGATIVE_STATE = 4
-STATUS_SINGULAR = 5
-
-#: status code → actionable message
-STATUS = {
-    STATUS_OK: "ok",
-    STATUS_STEP_CAP: "step cap reached (try a larger max_steps, or the sample is extremely stiff)",
-    STATUS_STEP_UNDERFLOW: "step size underflow (the solution changes too fast to resolve)",
-    STATUS_NON_FINITE: "non-finite value in the state or right-hand side",
-    STATUS_NEGATIVE_STATE: "a non-negative state went negative beyond tolerance",
-    STATUS_SINGULAR: "singular iteration matrix",
-}
-
-
-class Status(IntEnum):
-    """The status codes as an enum (``Status(code).message`` is the entry of ``STATUS``)."""
-
-    OK = STATUS_OK
-    STEP_CAP = STATUS_STEP_CAP
-    STEP_UNDERFLOW = STATUS_STEP_UNDERFLOW
-    NON_FINITE = STATUS_NON_FINITE
-    NEGATIVE_STATE = STATUS_NEGATIVE_STATE
-    SINGULAR = STATUS_SINGULAR
-
-    @property
-    def message(self) -> str:
-        return STATUS[int(self)]
-
 
 _UROUND = 2.2e-16  # unit roundoff: a step below uround·|t| makes no progress
 
@@ -182,22 +157,10 @@ def _record(out, dout, p, w, x, S, with_sens, yv, Hx, Hp, yrow, xrow, dyrow):  #
 
 
 @njit(cache=True, nogil=True)
-def _grouped_increment(st, k0, k1, k2, k3):  # type: ignore[no-untyped-def]
-    """``Σ_j a_{st,j} k_j`` of stage ``st`` ∈ 1…4, summed before it is added to the state."""
-    if st == 1:
-        return _A21 * k0
-    if st == 2:
-        return _A31 * k0 + _A32 * k1
-    if st == 3:
-        return _A41 * k0 + _A42 * k1 + _A43 * k2
-    return _A51 * k0 + _A52 * k1 + _A53 * k2 + _A54 * k3
-
-
-@njit(cache=True, nogil=True)
 def _chained_argument(st, base, k0, k1, k2, k3):  # type: ignore[no-untyped-def]
     """``base + Σ_j a_{st,j} k_j`` of stage ``st`` ∈ 1…4, summed left to right (the sensitivities'
-    order; the states group the increment first, :func:`_grouped_increment` — kept apart so the
-    rounding, and therefore every result, is the one this integrator has always produced)."""
+    order; the states add the grouped sum, see :func:`_state_stages`: each keeps the rounding, and
+    therefore every result, this integrator has always produced)."""
     if st == 1:
         return base + _A21 * k0
     if st == 2:
@@ -219,6 +182,11 @@ def _coupling(st, k0, k1, k2, k3, k4, h):  # type: ignore[no-untyped-def]
     if st == 4:
         return (_C51 * k0 + _C52 * k1 + _C53 * k2 + _C54 * k3) / h
     return (_C61 * k0 + _C62 * k1 + _C63 * k2 + _C64 * k3 + _C65 * k4) / h
+
+
+# The helpers below take whole stage arrays and run all six stages per call: numba counts a
+# reference for every array argument, so one call per step attempt (not per stage) keeps the
+# per-step cost of the original single-function integrator.
 
 
 @njit(cache=True, nogil=True)
@@ -255,68 +223,109 @@ def _iteration_matrix(jac, x, p, w, J0, W, piv, h):  # type: ignore[no-untyped-d
 
 
 @njit(cache=True, nogil=True)
-def _state_stage(st, rhs, x, p, w, k, xa, fx, W, piv, h):  # type: ignore[no-untyped-def]
-    """Stage ``st`` of the states: argument ``xa``, then ``k[st] = W⁻¹ (f(xa) + Σ c k / h)``.
-    False if ``f(xa)`` is not finite."""
+def _state_stages(rhs, x, p, w, k, xa, xas, fx, W, piv, h, keep):  # type: ignore[no-untyped-def]
+    """The six stages of the states: argument ``xa``, ``k[st] = W⁻¹ (f(xa) + Σ c k / h)`` (the LU
+    solve written out on the row ``k[st]``); ``keep``: also store each argument in ``xas[st]``
+    (the sensitivities need them). False (at the first such stage) if ``f`` is not finite.
+
+    This is the hot loop of a screening (states only, a few states): its stage sums are spelled
+    out here — through the scalar helpers the sensitivities use it measured 10–60 % slower."""
     nx = x.shape[0]
-    if st == 0:
+    for st in range(6):
+        if st == 0:
+            for i in range(nx):
+                xa[i] = x[i]
+        elif st < 5:
+            for i in range(nx):
+                s = x[i]
+                if st == 1:
+                    s += _A21 * k[0, i]
+                elif st == 2:
+                    s += _A31 * k[0, i] + _A32 * k[1, i]
+                elif st == 3:
+                    s += _A41 * k[0, i] + _A42 * k[1, i] + _A43 * k[2, i]
+                else:
+                    s += _A51 * k[0, i] + _A52 * k[1, i] + _A53 * k[2, i] + _A54 * k[3, i]
+                xa[i] = s
+        else:
+            for i in range(nx):
+                xa[i] += k[4, i]
+        if keep:
+            for i in range(nx):
+                xas[st, i] = xa[i]
+        rhs(xa, p, w, fx)
         for i in range(nx):
-            xa[i] = x[i]
-    elif st < 5:
+            if not math.isfinite(fx[i]):
+                return False
         for i in range(nx):
-            xa[i] = x[i] + _grouped_increment(st, k[0, i], k[1, i], k[2, i], k[3, i])
-    else:
-        for i in range(nx):
-            xa[i] += k[4, i]
-    rhs(xa, p, w, fx)
-    for i in range(nx):
-        if not math.isfinite(fx[i]):
-            return False
-    for i in range(nx):
-        s = fx[i]
-        if st > 0:
-            s += _coupling(st, k[0, i], k[1, i], k[2, i], k[3, i], k[4, i], h)
-        k[st, i] = s
-    _lu_solve(W, piv, k[st])
+            s = fx[i]
+            if st == 1:
+                s += (_C21 * k[0, i]) / h
+            elif st == 2:
+                s += (_C31 * k[0, i] + _C32 * k[1, i]) / h
+            elif st == 3:
+                s += (_C41 * k[0, i] + _C42 * k[1, i] + _C43 * k[2, i]) / h
+            elif st == 4:
+                s += (_C51 * k[0, i] + _C52 * k[1, i] + _C53 * k[2, i] + _C54 * k[3, i]) / h
+            elif st == 5:
+                s += (_C61 * k[0, i] + _C62 * k[1, i] + _C63 * k[2, i] + _C64 * k[3, i] + _C65 * k[4, i]) / h
+            k[st, i] = s
+        for r in range(nx):  # k[st] ← W⁻¹ k[st], as _lu_solve
+            pr = piv[r]
+            if pr != r:
+                tmp = k[st, r]
+                k[st, r] = k[st, pr]
+                k[st, pr] = tmp
+        for r in range(nx):
+            s = k[st, r]
+            for c in range(r):
+                s -= W[r, c] * k[st, c]
+            k[st, r] = s
+        for r in range(nx - 1, -1, -1):
+            s = k[st, r]
+            for c in range(r + 1, nx):
+                s -= W[r, c] * k[st, c]
+            k[st, r] = s / W[r, r]
     return True
 
 
 @njit(cache=True, nogil=True)
-def _sens_stage(st, jac, jacp, djac, x, p, w, xa, k, S, Sa, kS, J0, Jp0, Ja, Jpa, DJ, DJp, fS, W, piv, col, h):  # type: ignore[no-untyped-def]
-    """Stage ``st`` of the sensitivities (after the states' stage): argument ``Sa``,
+def _sens_stages(jac, jacp, djac, x, p, w, xas, k, S, Sa, kS, J0, Jp0, Ja, Jpa, DJ, DJp, fS, W, piv, col, h):  # type: ignore[no-untyped-def]
+    """The six stages of the sensitivities (eq 8) after those of the states: argument ``Sa``,
     ``f_S = J(xa) Sa + Jp(xa) + DJ[k_st] S + DJp[k_st]`` (B at the step start) and
     ``kS[st] = W⁻¹ (f_S + Σ c kS / h)``."""
     nx, ns = S.shape
-    for i in range(nx):
-        for q in range(ns):
-            if st == 0:
-                Sa[i, q] = S[i, q]
-            elif st < 5:
-                Sa[i, q] = _chained_argument(st, S[i, q], kS[0, i, q], kS[1, i, q], kS[2, i, q], kS[3, i, q])
-            else:
-                Sa[i, q] += kS[4, i, q]
-    if st == 0:
+    for st in range(6):
         for i in range(nx):
-            for j in range(nx):
-                Ja[i, j] = J0[i, j]
             for q in range(ns):
-                Jpa[i, q] = Jp0[i, q]
-    else:
-        jac(xa, p, w, Ja)
-        jacp(xa, p, w, Jpa)
-    djac(x, p, w, k[st], DJ, DJp)
-    for i in range(nx):
-        for q in range(ns):
-            s = Jpa[i, q] + DJp[i, q]
-            for m in range(nx):
-                s += Ja[i, m] * Sa[m, q] + DJ[i, m] * S[m, q]
-            if st > 0:
-                s += _coupling(st, kS[0, i, q], kS[1, i, q], kS[2, i, q], kS[3, i, q], kS[4, i, q], h)
-            fS[i, q] = s
-    _solve_cols(W, piv, fS, col)
-    for i in range(nx):
-        for q in range(ns):
-            kS[st, i, q] = fS[i, q]
+                if st == 0:
+                    Sa[i, q] = S[i, q]
+                elif st < 5:
+                    Sa[i, q] = _chained_argument(st, S[i, q], kS[0, i, q], kS[1, i, q], kS[2, i, q], kS[3, i, q])
+                else:
+                    Sa[i, q] += kS[4, i, q]
+        if st == 0:
+            for i in range(nx):
+                for j in range(nx):
+                    Ja[i, j] = J0[i, j]
+                for q in range(ns):
+                    Jpa[i, q] = Jp0[i, q]
+        else:
+            jac(xas[st], p, w, Ja)
+            jacp(xas[st], p, w, Jpa)
+        djac(x, p, w, k[st], DJ, DJp)
+        for i in range(nx):
+            for q in range(ns):
+                s = Jpa[i, q] + DJp[i, q]
+                for m in range(nx):
+                    s += Ja[i, m] * Sa[m, q] + DJ[i, m] * S[m, q]
+                if st > 0:
+                    s += _coupling(st, kS[0, i, q], kS[1, i, q], kS[2, i, q], kS[3, i, q], kS[4, i, q], h)
+                fS[i, q] = s
+        _solve_cols(W, piv, fS, col)
+        for i in range(nx):
+            for q in range(ns):
+                kS[st, i, q] = fS[i, q]
 
 
 @njit(cache=True, nogil=True)
@@ -340,21 +349,6 @@ def _error_norm(x, xa, k, xnew, S, Sa, kS, Snew, with_sens, sens_err, rtol, atol
         if sens_err:
             nerr += nx * ns
     return math.sqrt(err / nerr)
-
-
-@njit(cache=True, nogil=True)
-def _rosenbrock_step(rhs, jac, jacp, djac, x, p, w, S, ws, with_sens, sens_err, rtol, atol, h):  # type: ignore[no-untyped-def]
-    """The six stages of one Rodas4 step of size ``h`` from ``(x, S)`` (``W`` already factored);
-    returns the error norm, non-finite if a stage or the estimate was not finite."""
-    xa, fx, xnew, k, Sa, Snew, fS, kS, J0, Ja, Jp0, Jpa, DJ, DJp, W, piv, col, yv, Hx, Hp = ws
-    if with_sens:
-        jacp(x, p, w, Jp0)
-    for st in range(6):
-        if not _state_stage(st, rhs, x, p, w, k, xa, fx, W, piv, h):
-            return math.nan
-        if with_sens:
-            _sens_stage(st, jac, jacp, djac, x, p, w, xa, k, S, Sa, kS, J0, Jp0, Ja, Jpa, DJ, DJp, fS, W, piv, col, h)
-    return _error_norm(x, xa, k, xnew, S, Sa, kS, Snew, with_sens, sens_err, rtol, atol)
 
 
 # --------------------------------------------------------------------------- step-size control
@@ -395,9 +389,10 @@ def _accept(x, xnew, S, Snew, with_sens, nonneg, neg_tol):  # type: ignore[no-un
 
 
 @njit(cache=True, nogil=True)
-def _record_due(out, dout, p, w, x, S, with_sens, ws, t_out, nout, jout, t_limit, yout, xout, dyout):  # type: ignore[no-untyped-def]
+def _record_due(  # type: ignore[no-untyped-def]
+    out, dout, p, w, x, S, with_sens, yv, Hx, Hp, t_out, nout, jout, t_limit, yout, xout, dyout
+):
     """Record every output time ``≤ t_limit`` from index ``jout`` on; returns the next index."""
-    yv, Hx, Hp = ws[17], ws[18], ws[19]
     while jout < nout and t_out[jout] <= t_limit:
         _record(out, dout, p, w, x, S, with_sens, yv, Hx, Hp, yout[jout], xout[jout], dyout[jout])
         jout += 1
@@ -406,13 +401,13 @@ def _record_due(out, dout, p, w, x, S, with_sens, ws, t_out, nout, jout, t_limit
 
 @njit(cache=True, nogil=True)
 def _workspace(nx, n_p, ns, ny):  # type: ignore[no-untyped-def]
-    """Scratch arrays of one task (see :func:`_rosenbrock_step` for their names)."""
+    """Scratch arrays of one task (named as in :func:`_integrate_segment`)."""
     return (
         np.empty(nx),  # xa: stage argument
         np.empty(nx),  # fx: f at the stage argument
         np.empty(nx),  # xnew
         np.empty((6, nx)),  # k: state stages
-        np.empty((nx, ns)),  # Sa
+        np.empty((nx, ns)),  # Sa: sensitivity stage argument
         np.empty((nx, ns)),  # Snew
         np.empty((nx, ns)),  # fS
         np.empty((6, nx, ns)),  # kS: sensitivity stages
@@ -425,6 +420,7 @@ def _workspace(nx, n_p, ns, ny):  # type: ignore[no-untyped-def]
         np.empty((nx, nx)),  # W: iteration matrix (LU)
         np.empty(nx, dtype=np.int64),  # piv
         np.empty(nx),  # col
+        np.empty((6, nx)),  # xas: the stage arguments (kept for the sensitivities)
         np.empty(ny),  # yv
         np.empty((ny, nx)),  # Hx
         np.empty((ny, n_p)),  # Hp
@@ -438,7 +434,7 @@ def _integrate_segment(  # type: ignore[no-untyped-def]
 ):
     """Steps from ``t`` to the input switch ``t_seg_end`` (inputs ``w`` constant), hitting every
     output time exactly. Returns ``(status, t, h, jout, accepted, rejected)``."""
-    xnew, Snew, J0, W, piv = ws[2], ws[5], ws[8], ws[14], ws[15]
+    xa, fx, xnew, k, Sa, Snew, fS, kS, J0, Ja, Jp0, Jpa, DJ, DJp, W, piv, col, xas, yv, Hx, Hp = ws
     last_nonfinite = False
     reject_streak = 0
     while t < t_seg_end and jout < nout:
@@ -459,7 +455,15 @@ def _integrate_segment(  # type: ignore[no-untyped-def]
             rejected += 1
             last_nonfinite = True
             continue
-        err = _rosenbrock_step(rhs, jac, jacp, djac, x, p, w, S, ws, with_sens, sens_err, rtol, atol, h_try)
+        if with_sens:
+            jacp(x, p, w, Jp0)
+        err = math.nan  # a stage that is not finite rejects the step like a non-finite error
+        if _state_stages(rhs, x, p, w, k, xa, xas, fx, W, piv, h_try, with_sens):
+            if with_sens:
+                _sens_stages(
+                    jac, jacp, djac, x, p, w, xas, k, S, Sa, kS, J0, Jp0, Ja, Jpa, DJ, DJp, fS, W, piv, col, h_try
+                )
+            err = _error_norm(x, xa, k, xnew, S, Sa, kS, Snew, with_sens, sens_err, rtol, atol)
         if not math.isfinite(err):
             last_nonfinite = True
             h = 0.25 * h_try
@@ -483,40 +487,18 @@ def _integrate_segment(  # type: ignore[no-untyped-def]
         if h_fixed > 0.0:
             h = h_fixed
         reject_streak = 0
-        jout = _record_due(
-            out, dout, p, w, x, S, with_sens, ws, t_out, nout, jout, t + 1e-12 * max(1.0, abs(t)), yout, xout, dyout
-        )
+        t_due = t + 1e-12 * max(1.0, abs(t))
+        jout = _record_due(out, dout, p, w, x, S, with_sens, yv, Hx, Hp, t_out, nout, jout, t_due, yout, xout, dyout)
         if h < _UROUND * abs(t):
             return STATUS_STEP_UNDERFLOW, t, h, jout, accepted, rejected
     return STATUS_OK, t, h, jout, accepted, rejected
 
 
+
 @njit(cache=True, nogil=True)
 def _integrate_one(  # type: ignore[no-untyped-def]
-    rhs,
-    jac,
-    jacp,
-    djac,
-    out,
-    dout,
-    p,
-    x0,
-    seg_t,
-    nseg,
-    seg_w,
-    t_out,
-    nout,
-    rtol,
-    atol,
-    max_steps,
-    neg_tol,
-    nonneg,
-    with_sens,
-    sens_err,
-    h_fixed,
-    yout,
-    xout,
-    dyout,
+    rhs, jac, jacp, djac, out, dout, p, x0, seg_t, nseg, seg_w, t_out, nout,
+    rtol, atol, max_steps, neg_tol, nonneg, with_sens, sens_err, h_fixed, yout, xout, dyout,
 ):
     """Integrate one (sample, experiment) task segment by segment, restarting the step sequence at
     every input switch. Returns (status, accepted steps, rejected steps)."""
@@ -527,7 +509,8 @@ def _integrate_one(  # type: ignore[no-untyped-def]
     S = np.zeros((nx, ns))
     ws = _workspace(nx, n_p, ns, yout.shape[1])
     t = seg_t[0]
-    jout = _record_due(out, dout, p, seg_w[0], x, S, with_sens, ws, t_out, nout, 0, t, yout, xout, dyout)
+    yv, Hx, Hp = ws[18], ws[19], ws[20]
+    jout = _record_due(out, dout, p, seg_w[0], x, S, with_sens, yv, Hx, Hp, t_out, nout, 0, t, yout, xout, dyout)
     t_final = seg_t[nseg]
     if jout < nout:
         t_final = max(t_final, t_out[nout - 1])
@@ -592,32 +575,8 @@ _SIG_BATCH = types.void(
 
 @njit(_SIG_BATCH, cache=True, parallel=True, nogil=True)
 def integrate_batch(  # type: ignore[no-untyped-def]
-    rhs,
-    jac,
-    jacp,
-    djac,
-    out,
-    dout,
-    P,
-    X0,
-    seg_t,
-    nseg,
-    seg_w,
-    t_out,
-    nout,
-    rtol,
-    atol,
-    max_steps,
-    neg_tol,
-    nonneg,
-    with_sens,
-    sens_err,
-    h_fixed,
-    Y,
-    X,
-    dY,
-    status,
-    steps,
+    rhs, jac, jacp, djac, out, dout, P, X0, seg_t, nseg, seg_w, t_out, nout,
+    rtol, atol, max_steps, neg_tol, nonneg, with_sens, sens_err, h_fixed, Y, X, dY, status, steps,
 ):
     """Integrate every (sample, experiment) pair, in parallel over tasks; fills the outputs."""
     n = P.shape[0]
@@ -627,30 +586,8 @@ def integrate_batch(  # type: ignore[no-untyped-def]
         e = task % ne
         dy = dY[i, e] if with_sens else dY[0, 0]
         st, acc, rej = _integrate_one(
-            rhs,
-            jac,
-            jacp,
-            djac,
-            out,
-            dout,
-            P[i],
-            X0[e],
-            seg_t[e],
-            nseg[e],
-            seg_w[e],
-            t_out[e],
-            nout[e],
-            rtol,
-            atol,
-            max_steps,
-            neg_tol,
-            nonneg,
-            with_sens,
-            sens_err,
-            h_fixed,
-            Y[i, e],
-            X[i, e],
-            dy,
+            rhs, jac, jacp, djac, out, dout, P[i], X0[e], seg_t[e], nseg[e], seg_w[e], t_out[e], nout[e],
+            rtol, atol, max_steps, neg_tol, nonneg, with_sens, sens_err, h_fixed, Y[i, e], X[i, e], dy,
         )
         status[i, e] = st
         steps[i, e, 0] = acc
