@@ -23,7 +23,7 @@ from igbt_core.models.builtin import fedbatch
 from igbt_core.models.spec import ModelSpec
 from igbt_core.simulate.codegen import compile_system
 
-__all__ = ["bench_compile", "variant"]
+__all__ = ["bench_compile", "variant", "time_ready"]
 
 
 def variant(nonce: int) -> ModelSpec:
@@ -34,7 +34,9 @@ def variant(nonce: int) -> ModelSpec:
     return replace(base, name=f"fedbatch_variant_{nonce}", rates=rates).validate()
 
 
-def _time_ready(spec: ModelSpec, screening: int = 1000) -> dict[str, float]:
+def time_ready(spec: ModelSpec, screening: int = 1000) -> dict[str, float]:
+    """Seconds from ``spec`` to its first state simulation, to a ``screening``-sample screening (the
+    sensitivity kernels compiling meanwhile) and to its first sensitivity simulation."""
     from igbt_core.estimation.sampling import latin_hypercube_log10
     from igbt_core.simulate.batch import simulate
     from igbt_core.study.casestudy import case_study, experiments
@@ -54,13 +56,13 @@ def _time_ready(spec: ModelSpec, screening: int = 1000) -> dict[str, float]:
 
 def bench_compile() -> dict[str, Any]:
     """Seconds until a new variant simulates (cold) and until the same variant simulates in a fresh process."""
-    _time_ready(fedbatch(), screening=10)  # the generic integrator itself is compiled once (or loaded) first
+    time_ready(fedbatch(), screening=10)  # the generic integrator itself is compiled once (or loaded) first
     nonce = uuid.uuid4().int % 10**9
-    cold = _time_ready(variant(nonce))
+    cold = time_ready(variant(nonce))
     code = (
         "import json;"
-        "from igbt_core.benchmarks.compile import variant, _time_ready;"
-        f"print(json.dumps(_time_ready(variant({nonce}), screening=10)))"
+        "from igbt_core.benchmarks.compile import variant, time_ready;"
+        f"print(json.dumps(time_ready(variant({nonce}), screening=10)))"
     )
     out = subprocess.run(
         [sys.executable, "-c", code], capture_output=True, text=True, env=os.environ.copy(), check=True

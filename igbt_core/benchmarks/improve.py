@@ -26,7 +26,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["bench_improve", "case_study_problem_with_validation", "reference_estimate"]
+__all__ = ["bench_improve", "case_study_problem_with_validation", "reference_estimate", "rank_once"]
 
 TARGET_SECONDS = 60.0
 
@@ -53,7 +53,8 @@ def reference_estimate(problem: Any, seed: int = 0, n_starts: int = 10) -> np.nd
     return np.asarray(min(runs, key=lambda r: r.phi).x)
 
 
-def _rank_once(seed: int) -> dict[str, Any]:
+def rank_once(seed: int) -> dict[str, Any]:
+    """One timed ranking of every applicable effect from the reference estimate (JSON-able)."""
     from igbt_core.discovery import analyse_improvements
 
     problem = case_study_problem_with_validation()
@@ -79,7 +80,7 @@ def _cold_in_subprocess(seed: int) -> dict[str, Any]:
         env = os.environ.copy()
         env["IGBT_CACHE_DIR"] = tmp
         code = (
-            f"import json; from igbt_core.benchmarks.improve import _rank_once; print(json.dumps(_rank_once({seed})))"
+            f"import json; from igbt_core.benchmarks.improve import rank_once; print(json.dumps(rank_once({seed})))"
         )
         out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, check=True)
     return json.loads(out.stdout.strip().splitlines()[-1])
@@ -88,10 +89,10 @@ def _cold_in_subprocess(seed: int) -> dict[str, Any]:
 def bench_improve(seed: int = 0, repeats: int = 3, n_baseline: int = 3, cold: bool = True) -> dict[str, Any]:
     """Ranking time for the case study (warm median, cold kernels) against candidates × cold refits."""
     from igbt_core.discovery import EFFECTS, RefitBudget, problem_for
-    from igbt_core.discovery.refit import serial_numba
     from igbt_core.estimation.methods import identify, preset
+    from igbt_core.simulate.threads import numba_threads
 
-    warm_runs = [_rank_once(seed) for _ in range(repeats + 1)][1:]  # the first run only warms the caches
+    warm_runs = [rank_once(seed) for _ in range(repeats + 1)][1:]  # the first run only warms the caches
     warm = float(np.median([r["seconds"] for r in warm_runs]))
     cold_run = _cold_in_subprocess(seed) if cold else None
 
@@ -106,7 +107,7 @@ def bench_improve(seed: int = 0, repeats: int = 3, n_baseline: int = 3, cold: bo
         t0 = time.perf_counter()
         res = identify(cand, cfg, np.random.default_rng(seed + 10 + k))
         times.append(time.perf_counter() - t0)
-        with serial_numba():
+        with numba_threads(1):
             t0 = time.perf_counter()
             identify(cand, cfg, np.random.default_rng(seed + 10 + k))
             serial_times.append(time.perf_counter() - t0)
