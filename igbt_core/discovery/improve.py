@@ -196,32 +196,9 @@ def analyse_improvements(
     return ImprovementResult(base.fit, base.diagnosis, ranking, time.perf_counter() - t_start, budget)
 
 
-def rank_effects(
-    problem: Problem,
-    x_log10: np.ndarray,
-    *,
-    rng: np.random.Generator,
-    validation_problem: Problem | None = None,
-    effects: Sequence[str | Effect] | None = None,
-    budget: RefitBudget | None = None,
-    box: tuple[np.ndarray, np.ndarray] | None = None,
-    alpha: float = 0.01,
-    bic_threshold: float = 6.0,
-    close_margin: float = 10.0,
-) -> tuple[CandidateEffect, ...]:
-    """The candidates of :func:`analyse_improvements`, best first."""
-    return analyse_improvements(
-        problem,
-        x_log10,
-        rng=rng,
-        validation_problem=validation_problem,
-        effects=effects,
-        budget=budget,
-        box=box,
-        alpha=alpha,
-        bic_threshold=bic_threshold,
-        close_margin=close_margin,
-    ).ranking.candidates
+def rank_effects(problem: Problem, x_log10: np.ndarray, **options: Any) -> tuple[CandidateEffect, ...]:
+    """The candidates of :func:`analyse_improvements` (same keyword ``options``), best first."""
+    return analyse_improvements(problem, x_log10, **options).ranking.candidates
 
 
 def improvement_report(

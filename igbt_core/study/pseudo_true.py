@@ -23,6 +23,7 @@ import json
 import math
 import time
 from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -50,6 +51,9 @@ __all__ = [
     "fim_analysis",
     "pseudo_true",
     "noisy_optimum",
+    "SearchEffort",
+    "CLEAN_EFFORT",
+    "NOISY_EFFORT",
     "load_or_compute",
 ]
 
@@ -236,26 +240,21 @@ def _settings(**kw: Any) -> dict[str, Any]:
 
 def _fit_report(
     kind: str,
-    rng: np.random.Generator,
+    rng: np.random.Generator | None,
     seed: int | None,
-    *,
-    n_starts: int,
-    ga_pop: int,
-    ga_gen: int,
-    tol: float,
-    max_nfev: int,
-    best_rtol: float,
-    rse_threshold: float,
+    effort: SearchEffort,
     progress: bool,
 ) -> dict[str, Any]:
+    rng = np.random.default_rng(seed) if rng is None else rng
+    e = effort
     problem = case_study_problem(kind)
     names = problem.parameter_names
     cb = _progress_printer(f"{kind} fit") if progress else None
     fit = thorough_fit(
-        problem, rng, n_starts=n_starts, ga_pop=ga_pop, ga_gen=ga_gen, tol=tol, max_nfev=max_nfev, progress=cb
+        problem, rng, n_starts=e.n_starts, ga_pop=e.ga_pop, ga_gen=e.ga_gen, tol=e.tol, max_nfev=e.max_nfev, progress=cb
     )
     theta = 10.0 ** fit["x"]
-    fim = fim_analysis(problem, fit["x"], threshold=rse_threshold)
+    fim = fim_analysis(problem, fit["x"], threshold=e.rse_threshold)
     tab_clean, tot_clean = Predictor("clean").nrmse(theta)
     tab_noisy, tot_noisy = Predictor("noisy").nrmse(theta)
     cs = case_study()
@@ -273,13 +272,18 @@ def _fit_report(
         "nrmse_vs_noisy": tab_noisy,
         "n_eval": fit["n_eval"],
         "seconds": float(fit["seconds"]),
-        "evidence": {**_evidence(fit, names, best_rtol), "fim": fim},
+        "evidence": {**_evidence(fit, names, e.best_rtol), "fim": fim},
         "practically_identifiable": fim["practically_identifiable"],
         "practically_identifiable_indices": fim["practically_identifiable_indices"],
         "plant_parameters": {n: float(v) for n, v in zip(names, cs.plant_params, strict=True)},
         "paper_table1_pseudo_true": {n: float(v) for n, v in zip(names, cs.pseudo_true_paper, strict=True)},
         "settings": _settings(
-            n_starts=n_starts, ga_pop=ga_pop, ga_gen=ga_gen, tol=tol, max_nfev=max_nfev, solver="least_squares TRF"
+            n_starts=e.n_starts,
+            ga_pop=e.ga_pop,
+            ga_gen=e.ga_gen,
+            tol=e.tol,
+            max_nfev=e.max_nfev,
+            solver="least_squares TRF",
         ),
     }
 
@@ -296,70 +300,43 @@ def _progress_printer(label: str) -> Callable[[int, int], None]:
     return cb
 
 
+@dataclass(frozen=True)
+class SearchEffort:
+    """How hard :func:`thorough_fit` searches: LHS starts of TRF, the GA's population × generations,
+    the local tolerance and budget; ``best_rtol`` and ``rse_threshold`` shape the evidence."""
+
+    n_starts: int
+    ga_pop: int
+    ga_gen: int
+    tol: float = 1e-12
+    max_nfev: int = 2000
+    best_rtol: float = 1e-6
+    rse_threshold: float = RSE_THRESHOLD
+
+
+CLEAN_EFFORT = SearchEffort(n_starts=500, ga_pop=1000, ga_gen=500)  # the paper's effort
+NOISY_EFFORT = SearchEffort(n_starts=300, ga_pop=500, ga_gen=200)
+
+
 def pseudo_true(
-    rng: np.random.Generator | None = None,
-    *,
-    seed: int | None = 0,
-    n_starts: int = 500,
-    ga_pop: int = 1000,
-    ga_gen: int = 500,
-    tol: float = 1e-12,
-    max_nfev: int = 2000,
-    best_rtol: float = 1e-6,
-    rse_threshold: float = RSE_THRESHOLD,
-    progress: bool = False,
+    rng: np.random.Generator | None = None, *, seed: int | None = 0, progress: bool = False, **effort: Any
 ) -> dict[str, Any]:
     """θ^pseudo (eq 19) on the CLEAN AV1 + AV2 data, with evidence and the identifiable subset.
 
-    ``rng`` defaults to ``default_rng(seed)``; pass ``seed`` as well to have it recorded. The
-    defaults follow the paper's effort (500 LHS starts, GA 1000 × 500) and take a few minutes.
-    Returns a JSON-able dict (``parameters``, ``objective``, ``nrmse_total`` vs the clean data,
-    ``n_eval``, ``seconds``, ``evidence`` incl. ``fim``, ``practically_identifiable``).
+    ``rng`` defaults to ``default_rng(seed)``; pass ``seed`` as well to have it recorded. ``effort``
+    overrides fields of :data:`CLEAN_EFFORT` (the paper's: 500 LHS starts, GA 1000 × 500; a few
+    minutes). Returns a JSON-able dict (``parameters``, ``objective``, ``nrmse_total`` vs the clean
+    data, ``n_eval``, ``seconds``, ``evidence`` incl. ``fim``, ``practically_identifiable``).
     """
-    rng = np.random.default_rng(seed) if rng is None else rng
-    return _fit_report(
-        "clean",
-        rng,
-        seed,
-        n_starts=n_starts,
-        ga_pop=ga_pop,
-        ga_gen=ga_gen,
-        tol=tol,
-        max_nfev=max_nfev,
-        best_rtol=best_rtol,
-        rse_threshold=rse_threshold,
-        progress=progress,
-    )
+    return _fit_report("clean", rng, seed, replace(CLEAN_EFFORT, **effort), progress)
 
 
 def noisy_optimum(
-    rng: np.random.Generator | None = None,
-    *,
-    seed: int | None = 1,
-    n_starts: int = 300,
-    ga_pop: int = 500,
-    ga_gen: int = 200,
-    tol: float = 1e-12,
-    max_nfev: int = 2000,
-    best_rtol: float = 1e-6,
-    rse_threshold: float = RSE_THRESHOLD,
-    progress: bool = False,
+    rng: np.random.Generator | None = None, *, seed: int | None = 1, progress: bool = False, **effort: Any
 ) -> dict[str, Any]:
-    """The same thorough search on the NOISY AV1 + AV2 data: the reference global optimum Φ*."""
-    rng = np.random.default_rng(seed) if rng is None else rng
-    return _fit_report(
-        "noisy",
-        rng,
-        seed,
-        n_starts=n_starts,
-        ga_pop=ga_pop,
-        ga_gen=ga_gen,
-        tol=tol,
-        max_nfev=max_nfev,
-        best_rtol=best_rtol,
-        rse_threshold=rse_threshold,
-        progress=progress,
-    )
+    """The same thorough search on the NOISY AV1 + AV2 data (effort :data:`NOISY_EFFORT`, overridable):
+    the reference global optimum Φ*."""
+    return _fit_report("noisy", rng, seed, replace(NOISY_EFFORT, **effort), progress)
 
 
 def load_or_compute(
