@@ -6,7 +6,7 @@ PY := $(VENV)/bin/python
 export NUMBA_CACHE_DIR ?= $(CURDIR)/.cache/numba
 export IGBT_CACHE_DIR ?= $(CURDIR)/.cache/igbt
 
-.PHONY: install test lint demo bench clean browser
+.PHONY: install test test-fast lint demo bench clean browser
 
 $(VENV)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -30,6 +30,10 @@ lint: install
 
 test: lint browser
 	$(PY) -m pytest -q
+
+# the inner loop: lint, then every test not marked slow (see tests/conftest.py)
+test-fast: lint
+	$(PY) -m pytest -q -m "not slow"
 
 demo: install
 	$(VENV)/bin/igbt demo
