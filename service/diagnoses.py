@@ -3,7 +3,7 @@
 :func:`improvement_json` turns the core's frozen results (:class:`~igbt_core.discovery.Diagnosis`,
 :class:`~igbt_core.discovery.ImprovementResult`) into the body the API stores and serves, with the
 keys of ``docs/api.md`` and ``docs/model-improvement.md`` §8 (validated by
-``service.schemas.DiagnosticsPublic``). Non-finite numbers become ``null``.
+``service.diagnosis_schemas.DiagnosticsPublic``). Non-finite numbers become ``null``.
 """
 
 from __future__ import annotations

@@ -14,8 +14,9 @@ from fastapi.responses import Response
 from .. import jobs, store
 from ..db import read_session, write_session
 from ..deps import ReadAuth, SettingsDep
+from ..diagnosis_schemas import DiagnosticsPublic
 from ..errors import NoEstimateError, error_responses
-from ..schemas import DiagnosticsPublic, JobPublic
+from ..schemas import JobPublic
 from ._common import change_version, wait_for_change, wake_worker
 
 router = APIRouter(tags=["diagnostics"], responses=error_responses(422))

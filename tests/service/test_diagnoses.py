@@ -20,8 +20,8 @@ from igbt_core.estimation.refinement import Tracker, local_refine
 from igbt_core.models import fedbatch
 from igbt_core.study.casestudy import case_study, experiments, load_data
 from service.diagnoses import improvement_json
+from service.diagnosis_schemas import DiagnosticsPublic
 from service.routes.diagnostics import public_response
-from service.schemas import DiagnosticsPublic
 
 TOP = {"adequate", "summary", "objective", "n_measurements", "n_parameters", "dof", "reduced_chi2", "chi2_p_value",
        "alpha", "failures", "tests", "residuals", "nrmse", "nrmse_total", "parameters", "validation", "verdict",
