@@ -153,370 +153,82 @@ def _record(out, dout, p, w, x, S, with_sens, yv, Hx, Hp, yrow, xrow, dyrow):  #
                 dyrow[i, q] = s
 
 
-# --------------------------------------------------------------------------- one Rosenbrock step
-
-
-@njit(cache=True, nogil=True)
-def _chained_argument(st, base, k0, k1, k2, k3):  # type: ignore[no-untyped-def]
-    """``base + Σ_j a_{st,j} k_j`` of stage ``st`` ∈ 1…4, summed left to right (the sensitivities'
-    order; the states add the grouped sum, see :func:`_state_stages`: each keeps the rounding, and
-    therefore every result, this integrator has always produced)."""
-    if st == 1:
-        return base + _A21 * k0
-    if st == 2:
-        return base + _A31 * k0 + _A32 * k1
-    if st == 3:
-        return base + _A41 * k0 + _A42 * k1 + _A43 * k2
-    return base + _A51 * k0 + _A52 * k1 + _A53 * k2 + _A54 * k3
-
-
-@njit(cache=True, nogil=True)
-def _coupling(st, k0, k1, k2, k3, k4, h):  # type: ignore[no-untyped-def]
-    """``Σ_j c_{st,j} k_j / h`` of stage ``st`` ∈ 1…5 (the stage right-hand side's coupling term)."""
-    if st == 1:
-        return (_C21 * k0) / h
-    if st == 2:
-        return (_C31 * k0 + _C32 * k1) / h
-    if st == 3:
-        return (_C41 * k0 + _C42 * k1 + _C43 * k2) / h
-    if st == 4:
-        return (_C51 * k0 + _C52 * k1 + _C53 * k2 + _C54 * k3) / h
-    return (_C61 * k0 + _C62 * k1 + _C63 * k2 + _C64 * k3 + _C65 * k4) / h
-
-
-# The helpers below take whole stage arrays and run all six stages per call: numba counts a
-# reference for every array argument, so one call per step attempt (not per stage) keeps the
-# per-step cost of the original single-function integrator.
-
-
-@njit(cache=True, nogil=True)
-def _initial_step(rhs, x, p, w, fx, rtol, atol, span):  # type: ignore[no-untyped-def]
-    """Hairer's starting step heuristic, bounded by a tenth of the segment length ``span``."""
-    nx = x.shape[0]
-    rhs(x, p, w, fx)
-    d0 = 0.0
-    d1 = 0.0
-    for i in range(nx):
-        sc = atol + rtol * abs(x[i])
-        d0 += (x[i] / sc) ** 2
-        d1 += (fx[i] / sc) ** 2
-    d0 = math.sqrt(d0 / nx)
-    d1 = math.sqrt(d1 / nx)
-    if d0 < 1e-5 or d1 < 1e-5 or not math.isfinite(d1):
-        h = 1e-6
-    else:
-        h = 0.01 * d0 / d1
-    return min(h, 0.1 * span)
-
-
-@njit(cache=True, nogil=True)
-def _iteration_matrix(jac, x, p, w, J0, W, piv, h):  # type: ignore[no-untyped-def]
-    """J0 = ∂f/∂x at the step start and the LU of W = I/(hγ) − J0; False if W is singular."""
-    nx = x.shape[0]
-    jac(x, p, w, J0)
-    fac = 1.0 / (h * _GAMMA)
-    for i in range(nx):
-        for j in range(nx):
-            W[i, j] = -J0[i, j]
-        W[i, i] += fac
-    return _lu_factor(W, piv)
-
-
-@njit(cache=True, nogil=True)
-def _state_stages(rhs, x, p, w, k, xa, xas, fx, W, piv, h, keep):  # type: ignore[no-untyped-def]
-    """The six stages of the states: argument ``xa``, ``k[st] = W⁻¹ (f(xa) + Σ c k / h)`` (the LU
-    solve written out on the row ``k[st]``); ``keep``: also store each argument in ``xas[st]``
-    (the sensitivities need them). False (at the first such stage) if ``f`` is not finite.
-
-    This is the hot loop of a screening (states only, a few states): its stage sums are spelled
-    out here — through the scalar helpers the sensitivities use it measured 10–60 % slower."""
-    nx = x.shape[0]
-    for st in range(6):
-        if st == 0:
-            for i in range(nx):
-                xa[i] = x[i]
-        elif st < 5:
-            for i in range(nx):
-                s = x[i]
-                if st == 1:
-                    s += _A21 * k[0, i]
-                elif st == 2:
-                    s += _A31 * k[0, i] + _A32 * k[1, i]
-                elif st == 3:
-                    s += _A41 * k[0, i] + _A42 * k[1, i] + _A43 * k[2, i]
-                else:
-                    s += _A51 * k[0, i] + _A52 * k[1, i] + _A53 * k[2, i] + _A54 * k[3, i]
-                xa[i] = s
-        else:
-            for i in range(nx):
-                xa[i] += k[4, i]
-        if keep:
-            for i in range(nx):
-                xas[st, i] = xa[i]
-        rhs(xa, p, w, fx)
-        for i in range(nx):
-            if not math.isfinite(fx[i]):
-                return False
-        for i in range(nx):
-            s = fx[i]
-            if st == 1:
-                s += (_C21 * k[0, i]) / h
-            elif st == 2:
-                s += (_C31 * k[0, i] + _C32 * k[1, i]) / h
-            elif st == 3:
-                s += (_C41 * k[0, i] + _C42 * k[1, i] + _C43 * k[2, i]) / h
-            elif st == 4:
-                s += (_C51 * k[0, i] + _C52 * k[1, i] + _C53 * k[2, i] + _C54 * k[3, i]) / h
-            elif st == 5:
-                s += (_C61 * k[0, i] + _C62 * k[1, i] + _C63 * k[2, i] + _C64 * k[3, i] + _C65 * k[4, i]) / h
-            k[st, i] = s
-        for r in range(nx):  # k[st] ← W⁻¹ k[st], as _lu_solve
-            pr = piv[r]
-            if pr != r:
-                tmp = k[st, r]
-                k[st, r] = k[st, pr]
-                k[st, pr] = tmp
-        for r in range(nx):
-            s = k[st, r]
-            for c in range(r):
-                s -= W[r, c] * k[st, c]
-            k[st, r] = s
-        for r in range(nx - 1, -1, -1):
-            s = k[st, r]
-            for c in range(r + 1, nx):
-                s -= W[r, c] * k[st, c]
-            k[st, r] = s / W[r, r]
-    return True
-
-
-@njit(cache=True, nogil=True)
-def _sens_stages(jac, jacp, djac, x, p, w, xas, k, S, Sa, kS, J0, Jp0, Ja, Jpa, DJ, DJp, fS, W, piv, col, h):  # type: ignore[no-untyped-def]
-    """The six stages of the sensitivities (eq 8) after those of the states: argument ``Sa``,
-    ``f_S = J(xa) Sa + Jp(xa) + DJ[k_st] S + DJp[k_st]`` (B at the step start) and
-    ``kS[st] = W⁻¹ (f_S + Σ c kS / h)``."""
-    nx, ns = S.shape
-    for st in range(6):
-        for i in range(nx):
-            for q in range(ns):
-                if st == 0:
-                    Sa[i, q] = S[i, q]
-                elif st < 5:
-                    Sa[i, q] = _chained_argument(st, S[i, q], kS[0, i, q], kS[1, i, q], kS[2, i, q], kS[3, i, q])
-                else:
-                    Sa[i, q] += kS[4, i, q]
-        if st == 0:
-            for i in range(nx):
-                for j in range(nx):
-                    Ja[i, j] = J0[i, j]
-                for q in range(ns):
-                    Jpa[i, q] = Jp0[i, q]
-        else:
-            jac(xas[st], p, w, Ja)
-            jacp(xas[st], p, w, Jpa)
-        djac(x, p, w, k[st], DJ, DJp)
-        for i in range(nx):
-            for q in range(ns):
-                s = Jpa[i, q] + DJp[i, q]
-                for m in range(nx):
-                    s += Ja[i, m] * Sa[m, q] + DJ[i, m] * S[m, q]
-                if st > 0:
-                    s += _coupling(st, kS[0, i, q], kS[1, i, q], kS[2, i, q], kS[3, i, q], kS[4, i, q], h)
-                fS[i, q] = s
-        _solve_cols(W, piv, fS, col)
-        for i in range(nx):
-            for q in range(ns):
-                kS[st, i, q] = fS[i, q]
-
-
-@njit(cache=True, nogil=True)
-def _error_norm(x, xa, k, xnew, S, Sa, kS, Snew, with_sens, sens_err, rtol, atol):  # type: ignore[no-untyped-def]
-    """New solution (``xnew``, ``Snew``) and the RMS of the embedded error estimate ``k6`` scaled by
-    ``atol + rtol·|x|`` (over the sensitivities too if ``sens_err``)."""
-    nx, ns = S.shape
-    err = 0.0
-    nerr = nx
-    for i in range(nx):
-        xnew[i] = xa[i] + k[5, i]
-        sc = atol + rtol * max(abs(x[i]), abs(xnew[i]))
-        err += (k[5, i] / sc) ** 2
-    if with_sens:
-        for i in range(nx):
-            for q in range(ns):
-                Snew[i, q] = Sa[i, q] + kS[5, i, q]
-                if sens_err:
-                    sc = atol + rtol * max(abs(S[i, q]), abs(Snew[i, q]))
-                    err += (kS[5, i, q] / sc) ** 2
-        if sens_err:
-            nerr += nx * ns
-    return math.sqrt(err / nerr)
-
-
-# --------------------------------------------------------------------------- step-size control
-
-
-@njit(cache=True, nogil=True)
-def _step_factor(err):  # type: ignore[no-untyped-def]
-    """Proposed ratio of the next to the current step, ``0.9·err^(−1/4)`` (order-3 estimate)."""
-    return 0.9 * max(err, 1e-10) ** (-0.25)
-
-
-@njit(cache=True, nogil=True)
-def _after_accept(h_try, h, fac, reject_streak, hit):  # type: ignore[no-untyped-def]
-    """Next step after an accepted one: growth ≤ 6 (≤ 1 right after a rejection), ≥ 0.2; after a
-    step shortened to hit an output or switch time keep the longer earlier proposal."""
-    fmax = 1.0 if reject_streak > 0 else 6.0
-    h_new = h_try * min(fmax, max(0.2, fac))
-    return max(h_new, h) if hit else h_new
-
-
-@njit(cache=True, nogil=True)
-def _accept(x, xnew, S, Snew, with_sens, nonneg, neg_tol):  # type: ignore[no-untyped-def]
-    """Take the new solution; False if a non-negative state went below ``−neg_tol``."""
-    nx, ns = S.shape
-    for i in range(nx):
-        x[i] = xnew[i]
-    if with_sens:
-        for i in range(nx):
-            for q in range(ns):
-                S[i, q] = Snew[i, q]
-    for i in range(nx):  # noqa: SIM110 - a plain loop compiles to the tightest code in numba
-        if nonneg[i] and x[i] < -neg_tol[i]:
-            return False
-    return True
-
-
-# --------------------------------------------------------------------------- outputs and segments
-
-
-@njit(cache=True, nogil=True)
-def _record_due(  # type: ignore[no-untyped-def]
-    out, dout, p, w, x, S, with_sens, yv, Hx, Hp, t_out, nout, jout, t_limit, yout, xout, dyout
-):
-    """Record every output time ``≤ t_limit`` from index ``jout`` on; returns the next index."""
-    while jout < nout and t_out[jout] <= t_limit:
-        _record(out, dout, p, w, x, S, with_sens, yv, Hx, Hp, yout[jout], xout[jout], dyout[jout])
-        jout += 1
-    return jout
-
-
-@njit(cache=True, nogil=True)
-def _workspace(nx, n_p, ns, ny):  # type: ignore[no-untyped-def]
-    """Scratch arrays of one task (named as in :func:`_integrate_segment`)."""
-    return (
-        np.empty(nx),  # xa: stage argument
-        np.empty(nx),  # fx: f at the stage argument
-        np.empty(nx),  # xnew
-        np.empty((6, nx)),  # k: state stages
-        np.empty((nx, ns)),  # Sa: sensitivity stage argument
-        np.empty((nx, ns)),  # Snew
-        np.empty((nx, ns)),  # fS
-        np.empty((6, nx, ns)),  # kS: sensitivity stages
-        np.empty((nx, nx)),  # J0: ∂f/∂x at the step start
-        np.empty((nx, nx)),  # Ja: ∂f/∂x at the stage argument
-        np.empty((nx, n_p)),  # Jp0
-        np.empty((nx, n_p)),  # Jpa
-        np.empty((nx, nx)),  # DJ: directional derivative of J
-        np.empty((nx, n_p)),  # DJp
-        np.empty((nx, nx)),  # W: iteration matrix (LU)
-        np.empty(nx, dtype=np.int64),  # piv
-        np.empty(nx),  # col
-        np.empty((6, nx)),  # xas: the stage arguments (kept for the sensitivities)
-        np.empty(ny),  # yv
-        np.empty((ny, nx)),  # Hx
-        np.empty((ny, n_p)),  # Hp
-    )
-
-
-@njit(cache=True, nogil=True)
-def _integrate_segment(  # type: ignore[no-untyped-def]
-    rhs, jac, jacp, djac, out, dout, p, w, x, S, ws, t, h, t_seg_end, t_out, nout, jout,
-    rtol, atol, max_steps, neg_tol, nonneg, with_sens, sens_err, h_fixed, accepted, rejected, yout, xout, dyout,
-):
-    """Steps from ``t`` to the input switch ``t_seg_end`` (inputs ``w`` constant), hitting every
-    output time exactly. Returns ``(status, t, h, jout, accepted, rejected)``."""
-    xa, fx, xnew, k, Sa, Snew, fS, kS, J0, Ja, Jp0, Jpa, DJ, DJp, W, piv, col, xas, yv, Hx, Hp = ws
-    last_nonfinite = False
-    reject_streak = 0
-    while t < t_seg_end and jout < nout:
-        if accepted + rejected >= max_steps:
-            return STATUS_STEP_CAP, t, h, jout, accepted, rejected
-        t_stop = t_seg_end
-        if t_out[jout] < t_stop:
-            t_stop = t_out[jout]
-        if h < 1e-12 * max(1.0, abs(t)):
-            return (STATUS_NON_FINITE if last_nonfinite else STATUS_STEP_UNDERFLOW), t, h, jout, accepted, rejected
-        h_try = h
-        hit = False
-        if t + h_try >= t_stop - 1e-12 * max(1.0, abs(t_stop)):
-            h_try = t_stop - t
-            hit = True
-        if not _iteration_matrix(jac, x, p, w, J0, W, piv, h_try):
-            h *= 0.25
-            rejected += 1
-            last_nonfinite = True
-            continue
-        if with_sens:
-            jacp(x, p, w, Jp0)
-        err = math.nan  # a stage that is not finite rejects the step like a non-finite error
-        if _state_stages(rhs, x, p, w, k, xa, xas, fx, W, piv, h_try, with_sens):
-            if with_sens:
-                _sens_stages(
-                    jac, jacp, djac, x, p, w, xas, k, S, Sa, kS, J0, Jp0, Ja, Jpa, DJ, DJp, fS, W, piv, col, h_try
-                )
-            err = _error_norm(x, xa, k, xnew, S, Sa, kS, Snew, with_sens, sens_err, rtol, atol)
-        if not math.isfinite(err):
-            last_nonfinite = True
-            h = 0.25 * h_try
-            rejected += 1
-            reject_streak += 1
-            continue
-        last_nonfinite = False
-        fac = _step_factor(err)
-        if h_fixed > 0.0:
-            err = 0.0  # fixed-step mode (order tests): accept every step
-        if err > 1.0:
-            rejected += 1
-            reject_streak += 1
-            h = h_try * max(0.2, fac)
-            continue
-        accepted += 1
-        t = t_stop if hit else t + h_try
-        if not _accept(x, xnew, S, Snew, with_sens, nonneg, neg_tol):
-            return STATUS_NEGATIVE_STATE, t, h, jout, accepted, rejected
-        h = _after_accept(h_try, h, fac, reject_streak, hit)
-        if h_fixed > 0.0:
-            h = h_fixed
-        reject_streak = 0
-        t_due = t + 1e-12 * max(1.0, abs(t))
-        jout = _record_due(out, dout, p, w, x, S, with_sens, yv, Hx, Hp, t_out, nout, jout, t_due, yout, xout, dyout)
-        if h < _UROUND * abs(t):
-            return STATUS_STEP_UNDERFLOW, t, h, jout, accepted, rejected
-    return STATUS_OK, t, h, jout, accepted, rejected
-
-
-
 @njit(cache=True, nogil=True)
 def _integrate_one(  # type: ignore[no-untyped-def]
-    rhs, jac, jacp, djac, out, dout, p, x0, seg_t, nseg, seg_w, t_out, nout,
-    rtol, atol, max_steps, neg_tol, nonneg, with_sens, sens_err, h_fixed, yout, xout, dyout,
+    rhs,
+    jac,
+    jacp,
+    djac,
+    out,
+    dout,
+    p,
+    x0,
+    seg_t,
+    nseg,
+    seg_w,
+    t_out,
+    nout,
+    rtol,
+    atol,
+    max_steps,
+    neg_tol,
+    nonneg,
+    with_sens,
+    sens_err,
+    h_fixed,
+    yout,
+    xout,
+    dyout,
 ):
-    """Integrate one (sample, experiment) task segment by segment, restarting the step sequence at
-    every input switch. Returns (status, accepted steps, rejected steps)."""
+    """Integrate one (sample, experiment) task. Returns (status, accepted steps, rejected steps).
+
+    One function on purpose: the step loop split into @njit helpers (stages, error estimate,
+    step-size control, segment restart; commit 24e4351) gave bitwise the same results but measured
+    10–20 % more CPU time per screening and per sensitivity run, most likely the per-call handling
+    of the dozen arrays each helper takes."""
     nx = x0.shape[0]
     n_p = p.shape[0]
+    ny = yout.shape[1]
     ns = n_p if with_sens else 0
+
     x = x0.copy()
+    xa = np.empty(nx)
+    fx = np.empty(nx)
+    xnew = np.empty(nx)
+    k = np.empty((6, nx))
     S = np.zeros((nx, ns))
-    ws = _workspace(nx, n_p, ns, yout.shape[1])
+    Sa = np.empty((nx, ns))
+    Snew = np.empty((nx, ns))
+    fS = np.empty((nx, ns))
+    kS = np.empty((6, nx, ns))
+    J0 = np.empty((nx, nx))
+    Ja = np.empty((nx, nx))
+    Jp0 = np.empty((nx, n_p))
+    Jpa = np.empty((nx, n_p))
+    DJ = np.empty((nx, nx))
+    DJp = np.empty((nx, n_p))
+    W = np.empty((nx, nx))
+    piv = np.empty(nx, dtype=np.int64)
+    col = np.empty(nx)
+    yv = np.empty(ny)
+    Hx = np.empty((ny, nx))
+    Hp = np.empty((ny, n_p))
+    w = seg_w[0]
+
     t = seg_t[0]
-    yv, Hx, Hp = ws[18], ws[19], ws[20]
-    jout = _record_due(out, dout, p, seg_w[0], x, S, with_sens, yv, Hx, Hp, t_out, nout, 0, t, yout, xout, dyout)
+    jout = 0
+    while jout < nout and t_out[jout] <= t:
+        _record(out, dout, p, w, x, S, with_sens, yv, Hx, Hp, yout[jout], xout[jout], dyout[jout])
+        jout += 1
+
     t_final = seg_t[nseg]
     if jout < nout:
         t_final = max(t_final, t_out[nout - 1])
     h = 0.0
     accepted = 0
     rejected = 0
+    status = STATUS_OK
+
     for iseg in range(nseg):
         if jout >= nout:
             break
@@ -526,21 +238,223 @@ def _integrate_one(  # type: ignore[no-untyped-def]
             t_seg_end = max(t_seg_end, t_final)
         if t_seg_end <= t:
             continue
+        # initial step (Hairer's heuristic, bounded by the segment length)
         if h == 0.0:
-            h = _initial_step(rhs, x, p, w, ws[1], rtol, atol, t_seg_end - t)
+            rhs(x, p, w, fx)
+            d0 = 0.0
+            d1 = 0.0
+            for i in range(nx):
+                sc = atol + rtol * abs(x[i])
+                d0 += (x[i] / sc) ** 2
+                d1 += (fx[i] / sc) ** 2
+            d0 = math.sqrt(d0 / nx)
+            d1 = math.sqrt(d1 / nx)
+            if d0 < 1e-5 or d1 < 1e-5 or not math.isfinite(d1):
+                h = 1e-6
+            else:
+                h = 0.01 * d0 / d1
+            h = min(h, 0.1 * (t_seg_end - t))
         if h_fixed > 0.0:
             h = h_fixed
         h = min(h, t_seg_end - t)
-        status, t, h, jout, accepted, rejected = _integrate_segment(
-            rhs, jac, jacp, djac, out, dout, p, w, x, S, ws, t, h, t_seg_end, t_out, nout, jout,
-            rtol, atol, max_steps, neg_tol, nonneg, with_sens, sens_err, h_fixed, accepted, rejected,
-            yout, xout, dyout,
-        )
-        if status != STATUS_OK:
-            return status, accepted, rejected
+        last_nonfinite = False
+        reject_streak = 0
+        while t < t_seg_end and jout < nout:
+            if accepted + rejected >= max_steps:
+                return STATUS_STEP_CAP, accepted, rejected
+            t_stop = t_seg_end
+            if t_out[jout] < t_stop:
+                t_stop = t_out[jout]
+            hmin = 1e-12 * max(1.0, abs(t))
+            if h < hmin:
+                return (STATUS_NON_FINITE if last_nonfinite else STATUS_STEP_UNDERFLOW), accepted, rejected
+            h_try = h
+            hit = False
+            if t + h_try >= t_stop - 1e-12 * max(1.0, abs(t_stop)):
+                h_try = t_stop - t
+                hit = True
+            # ---- Jacobians at the step start, iteration matrix W = I/(hγ) − J
+            jac(x, p, w, J0)
+            fac = 1.0 / (h_try * _GAMMA)
+            for i in range(nx):
+                for j in range(nx):
+                    W[i, j] = -J0[i, j]
+                W[i, i] += fac
+            if not _lu_factor(W, piv):
+                h *= 0.25
+                rejected += 1
+                last_nonfinite = True
+                continue
+            if with_sens:
+                jacp(x, p, w, Jp0)
+            ok = True
+            # ---- six stages
+            for st in range(6):
+                # stage argument
+                if st == 0:
+                    for i in range(nx):
+                        xa[i] = x[i]
+                elif st < 5:
+                    for i in range(nx):
+                        s = x[i]
+                        if st == 1:
+                            s += _A21 * k[0, i]
+                        elif st == 2:
+                            s += _A31 * k[0, i] + _A32 * k[1, i]
+                        elif st == 3:
+                            s += _A41 * k[0, i] + _A42 * k[1, i] + _A43 * k[2, i]
+                        else:
+                            s += _A51 * k[0, i] + _A52 * k[1, i] + _A53 * k[2, i] + _A54 * k[3, i]
+                        xa[i] = s
+                else:
+                    for i in range(nx):
+                        xa[i] += k[4, i]
+                rhs(xa, p, w, fx)
+                for i in range(nx):
+                    if not math.isfinite(fx[i]):
+                        ok = False
+                if not ok:
+                    break
+                # stage right-hand side: f(arg) + Σ c_ij/h k_j
+                for i in range(nx):
+                    s = fx[i]
+                    if st == 1:
+                        s += (_C21 * k[0, i]) / h_try
+                    elif st == 2:
+                        s += (_C31 * k[0, i] + _C32 * k[1, i]) / h_try
+                    elif st == 3:
+                        s += (_C41 * k[0, i] + _C42 * k[1, i] + _C43 * k[2, i]) / h_try
+                    elif st == 4:
+                        s += (_C51 * k[0, i] + _C52 * k[1, i] + _C53 * k[2, i] + _C54 * k[3, i]) / h_try
+                    elif st == 5:
+                        s += (
+                            _C61 * k[0, i] + _C62 * k[1, i] + _C63 * k[2, i] + _C64 * k[3, i] + _C65 * k[4, i]
+                        ) / h_try
+                    k[st, i] = s
+                _lu_solve(W, piv, k[st])
+                if with_sens:
+                    # sensitivity stage argument and f_S = J(arg) S_arg + Jp(arg)
+                    for i in range(nx):
+                        for q in range(ns):
+                            if st == 0:
+                                Sa[i, q] = S[i, q]
+                            elif st == 1:
+                                Sa[i, q] = S[i, q] + _A21 * kS[0, i, q]
+                            elif st == 2:
+                                Sa[i, q] = S[i, q] + _A31 * kS[0, i, q] + _A32 * kS[1, i, q]
+                            elif st == 3:
+                                Sa[i, q] = S[i, q] + _A41 * kS[0, i, q] + _A42 * kS[1, i, q] + _A43 * kS[2, i, q]
+                            elif st == 4:
+                                Sa[i, q] = (
+                                    S[i, q]
+                                    + _A51 * kS[0, i, q]
+                                    + _A52 * kS[1, i, q]
+                                    + _A53 * kS[2, i, q]
+                                    + _A54 * kS[3, i, q]
+                                )
+                            else:
+                                Sa[i, q] += kS[4, i, q]
+                    if st == 0:
+                        for i in range(nx):
+                            for j in range(nx):
+                                Ja[i, j] = J0[i, j]
+                            for q in range(ns):
+                                Jpa[i, q] = Jp0[i, q]
+                    else:
+                        jac(xa, p, w, Ja)
+                        jacp(xa, p, w, Jpa)
+                    # directional derivative along this stage's k_x (B at the step start)
+                    djac(x, p, w, k[st], DJ, DJp)
+                    for i in range(nx):
+                        for q in range(ns):
+                            s = Jpa[i, q] + DJp[i, q]
+                            for m in range(nx):
+                                s += Ja[i, m] * Sa[m, q] + DJ[i, m] * S[m, q]
+                            if st == 1:
+                                s += (_C21 * kS[0, i, q]) / h_try
+                            elif st == 2:
+                                s += (_C31 * kS[0, i, q] + _C32 * kS[1, i, q]) / h_try
+                            elif st == 3:
+                                s += (_C41 * kS[0, i, q] + _C42 * kS[1, i, q] + _C43 * kS[2, i, q]) / h_try
+                            elif st == 4:
+                                s += (
+                                    _C51 * kS[0, i, q] + _C52 * kS[1, i, q] + _C53 * kS[2, i, q] + _C54 * kS[3, i, q]
+                                ) / h_try
+                            elif st == 5:
+                                s += (
+                                    _C61 * kS[0, i, q]
+                                    + _C62 * kS[1, i, q]
+                                    + _C63 * kS[2, i, q]
+                                    + _C64 * kS[3, i, q]
+                                    + _C65 * kS[4, i, q]
+                                ) / h_try
+                            fS[i, q] = s
+                    _solve_cols(W, piv, fS, col)
+                    for i in range(nx):
+                        for q in range(ns):
+                            kS[st, i, q] = fS[i, q]
+            # ---- error estimate (k6) and new solution
+            err = 0.0
+            nerr = nx
+            if ok:
+                for i in range(nx):
+                    xnew[i] = xa[i] + k[5, i]
+                    sc = atol + rtol * max(abs(x[i]), abs(xnew[i]))
+                    err += (k[5, i] / sc) ** 2
+                if with_sens:
+                    for i in range(nx):
+                        for q in range(ns):
+                            Snew[i, q] = Sa[i, q] + kS[5, i, q]
+                            if sens_err:
+                                sc = atol + rtol * max(abs(S[i, q]), abs(Snew[i, q]))
+                                err += (kS[5, i, q] / sc) ** 2
+                    if sens_err:
+                        nerr += nx * ns
+                err = math.sqrt(err / nerr)
+                if not math.isfinite(err):
+                    ok = False
+            if not ok:
+                last_nonfinite = True
+                h = 0.25 * h_try
+                rejected += 1
+                reject_streak += 1
+                continue
+            last_nonfinite = False
+            fac_new = 0.9 * max(err, 1e-10) ** (-0.25)
+            if h_fixed > 0.0:
+                err = 0.0  # fixed-step mode (order tests): accept every step
+            if err <= 1.0:
+                # accepted
+                accepted += 1
+                t = t_stop if hit else t + h_try
+                for i in range(nx):
+                    x[i] = xnew[i]
+                if with_sens:
+                    for i in range(nx):
+                        for q in range(ns):
+                            S[i, q] = Snew[i, q]
+                for i in range(nx):
+                    if nonneg[i] and x[i] < -neg_tol[i]:
+                        return STATUS_NEGATIVE_STATE, accepted, rejected
+                fmax = 1.0 if reject_streak > 0 else 6.0
+                h_new = h_try * min(fmax, max(0.2, fac_new))
+                # after a shortened step keep the longer proposal
+                h = max(h_new, h) if hit else h_new
+                if h_fixed > 0.0:
+                    h = h_fixed
+                reject_streak = 0
+                while jout < nout and t_out[jout] <= t + 1e-12 * max(1.0, abs(t)):
+                    _record(out, dout, p, w, x, S, with_sens, yv, Hx, Hp, yout[jout], xout[jout], dyout[jout])
+                    jout += 1
+                if h < _UROUND * abs(t):
+                    return STATUS_STEP_UNDERFLOW, accepted, rejected
+            else:
+                rejected += 1
+                reject_streak += 1
+                h = h_try * max(0.2, fac_new)
     if jout < nout:
         return STATUS_STEP_UNDERFLOW, accepted, rejected
-    return STATUS_OK, accepted, rejected
+    return status, accepted, rejected
 
 
 _SIG_BATCH = types.void(
