@@ -32,6 +32,7 @@ from igbt_core.discovery.effects import EFFECTS
 from igbt_core.discovery.innovations import validation_problem as _validation_problem
 from igbt_core.discovery.ranking import Ranking, Skipped, rank
 from igbt_core.discovery.refit import Fit, RefitBudget, precompile, refit, serial_numba, start_box, typical_states
+from igbt_core.errors import ConfigError
 from igbt_core.estimation.problem import Problem
 from igbt_core.identifiability import structural_identifiability
 from igbt_core.models.spec import ModelSpec
@@ -202,33 +203,17 @@ def rank_effects(problem: Problem, x_log10: np.ndarray, **options: Any) -> tuple
 
 
 def improvement_report(
-    problem: Problem,
-    x_log10: np.ndarray,
-    *,
-    rng: np.random.Generator,
-    validation_problem: Problem | None = None,
-    effects: Sequence[str | Effect] | None = None,
-    budget: RefitBudget | None = None,
-    box: tuple[np.ndarray, np.ndarray] | None = None,
-    options: Mapping[str, Any] | None = None,
+    problem: Problem, x_log10: np.ndarray, *, options: Mapping[str, Any] | None = None, **kwargs: Any
 ) -> ImprovementResult:
-    """:func:`analyse_improvements` with ``options`` (``alpha``, ``bic_threshold``, ``close_margin``
-    overrides) as a mapping (``GET /diagnostics``, ``igbt diagnose``); unknown options raise
-    ``ValueError`` naming ``options.<name>``."""
+    """:func:`analyse_improvements` (its keyword arguments in ``kwargs``) with ``options`` — the
+    ``alpha``, ``bic_threshold``, ``close_margin`` overrides — as a mapping from user input
+    (``GET /diagnostics``, ``igbt diagnose``); an unknown option raises ``ConfigError`` naming
+    ``options.<name>``."""
     opts = dict(options or {})
-    unknown = set(opts) - set(_OPTIONS)
+    unknown = sorted(set(opts) - set(_OPTIONS))
     if unknown:
-        raise ValueError(f"options.{sorted(unknown)[0]}: unknown option")
-    return analyse_improvements(
-        problem,
-        x_log10,
-        rng=rng,
-        validation_problem=validation_problem,
-        effects=effects,
-        budget=budget,
-        box=box,
-        **opts,
-    )
+        raise ConfigError("unknown option", field=f"options.{unknown[0]}")
+    return analyse_improvements(problem, x_log10, **kwargs, **opts)
 
 
 def error_summary(problem: Problem, x_log10: np.ndarray, *, validation_problem: Problem | None = None) -> ErrorSummary:

@@ -85,3 +85,13 @@ def test_study_config_json_without_the_model_round_trips_with_the_model_passed_i
     with pytest.raises(ConfigError) as info:
         StudyConfig.from_json(config.to_json(), model=config.model)
     assert info.value.field == "model"
+
+
+def test_an_unknown_diagnosis_option_is_a_config_error_naming_it():
+    from igbt_core.discovery import improvement_report
+    from igbt_core.errors import ConfigError
+
+    with pytest.raises(ConfigError) as info:
+        improvement_report(None, None, options={"bogus": 1.0})  # checked before anything is computed
+    assert info.value.field == "options.bogus"
+    assert info.value.message == "unknown option"
