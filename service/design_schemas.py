@@ -50,6 +50,13 @@ class DesignCreate(_In):
     the current model and the diagnosis's top candidate); ``experiment_id``: redesign the FUTURE
     inputs of that (running) experiment instead of a new one (``id``, default ``design_N``)."""
 
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False, json_schema_extra={"examples": [
+        {"objective": "precision", "criterion": "D", "pieces": 10, "samples": 12, "t_end": 96.0,
+         "initial_state": {"c_S": [5.0, 40.0], "c_X": [0.5, 5.0]}, "inputs": {"u_S": [0.0, 0.01]},
+         "constraints": {"max_volume": 2.0, "bounds": {"c_S": [0.0, 40.0]}}, "seed": 0},
+        {"objective": "discrimination", "rivals": ["maintenance:m_S", "death:m_X"], "pieces": 6, "samples": 8},
+    ]})
+
     objective: Literal["precision", "discrimination"] = "precision"
     criterion: Literal["D", "A", "E", "Ds"] = "D"
     parameters: Annotated[list[Name], Field(max_length=50)] = Field(default_factory=list,
@@ -70,6 +77,20 @@ class DesignCreate(_In):
     id: Annotated[str, Field(pattern=r"^[A-Za-z0-9][A-Za-z0-9_.\-]{0,63}$")] | None = None
 
 
+_DESIGN_EXAMPLE: Any = {
+    "id": 1, "status": "done", "objective": "precision", "model_version": 1, "revision": 60,
+    "request": {"objective": "precision", "criterion": "D", "pieces": 10, "samples": 12},
+    "result": {"criterion": "D", "criterion_value": 16.7, "baseline_value": 11.1, "gain": 3.8e5,
+               "design": {"id": "design_1", "role": "fit", "initial_state": {"c_S": 20.0, "c_X": 1.5, "c_P": 0.0,
+                                                                          "V": 1.0},
+                          "inputs": {"u_S": [[0.0, 9.6, 0.004]]}, "constants": {"c_S_in": 100.0}, "t_end": 96.0,
+                          "t_samples": {"c_S": [6.0, 12.0], "c_X": [6.0, 12.0], "c_P": [6.0, 12.0]}},
+               "text": "D-optimal fed-batch: …", "seed": 0, "seconds": 9.4},
+    "error": None, "seed": 0, "seconds": 9.4, "applied_to": None,
+    "created_at": "2026-12-17T05:00:00Z", "finished_at": "2026-12-17T05:00:10Z",
+}
+
+
 class DesignPublic(BaseModel):
     """A design: its status (queued | running | done | failed), the request, and when done the
     ``result`` (``DesignResult.to_json``: ``design`` in the ``POST /experiments`` body shape plus
@@ -77,7 +98,7 @@ class DesignPublic(BaseModel):
     ``separation_sigma`` / ``ci_before`` / ``ci_after``, rivals' ``predictions`` and ``part_most``,
     ``text``, ``seed``, ``seconds``); when failed the ``error`` ``{field, message}``."""
 
-    model_config = ConfigDict(from_attributes=True)
+    model_config = ConfigDict(from_attributes=True, json_schema_extra={"examples": [_DESIGN_EXAMPLE]})
 
     id: int
     status: str
@@ -95,6 +116,8 @@ class DesignPublic(BaseModel):
 
 
 class DesignsPublic(BaseModel):
+    model_config = ConfigDict(json_schema_extra={"examples": [{"count": 1, "data": [_DESIGN_EXAMPLE]}]})
+
     data: list[DesignPublic]
     count: int
 
