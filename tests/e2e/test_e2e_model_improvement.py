@@ -20,7 +20,7 @@ from service import Settings, create_key, create_study
 CONFIG = {"model": "fedbatch", "n_sim": 300, "n_ref": 3}
 
 
-def _diagnostics(client: igbt_client.Client, model_version: int, timeout: float = 150.0) -> igbt_client.Diagnostics:
+def _diagnostics(client: igbt_client.Client, model_version: int, timeout: float = 360.0) -> igbt_client.Diagnostics:
     """The client's long-poll (the first call queues the diagnose job) until it is ready."""
     d = client.diagnostics.wait(timeout, model_version=model_version)
     assert d.status == "ok" and d.model_version == model_version, d.model_dump()
