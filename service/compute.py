@@ -188,7 +188,7 @@ class DesignInput:
     ``{name: value}`` of the study's data: ``objective`` precision|discrimination; ``criterion``
     D|A|E|Ds (``parameters_of_interest`` for Ds); ``robust`` parameter samples (precision);
     ``rivals`` ``(effect, target)`` (``("current", "")`` the model itself) with the diagnosis's
-    ``candidates`` ``(effect, target, {name: value})``; the decision variables and constraints
+    ``candidates`` ``(effect, target, {name: value}, ΔBIC)``; the decision variables and constraints
     ``space`` (``service.designs.SpaceOptions``); the optimiser ``budget``; the ``seed``."""
 
     config: StudyConfig
@@ -204,7 +204,7 @@ class DesignInput:
     robust: int = 0
     parameters_of_interest: tuple[str, ...] = ()
     rivals: tuple[tuple[str, str], ...] = ()
-    candidates: tuple[tuple[str, str, Mapping[str, float]], ...] = ()
+    candidates: tuple[tuple[str, str, Mapping[str, float], float], ...] = ()
 
 
 JobInput = ReidentifyInput | DiagnoseInput | PredictInput | DesignInput

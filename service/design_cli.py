@@ -2,7 +2,8 @@
 
 The model is fitted first exactly as ``igbt diagnose`` fits it (:func:`igbt_core.discovery.fit_and_report`:
 M5 with the computed M_id, then the baseline refit of the diagnosis); for discrimination the rivals
-are the diagnosis's top two candidates unless ``--rival EFFECT:TARGET`` names them (``current`` is
+are the two best by BIC among the model and the diagnosis's candidates
+(:func:`service.designs.default_rivals`, as the service) unless ``--rival EFFECT:TARGET`` names them (``current`` is
 the model itself). The design space defaults to what the dataset suggests: the last fit
 experiment's length, sample count, constants and initial state, concentrations of its initial
 state within ¼…4×, every input the data use within ``[0, 3 × its largest level]`` on 10 pieces.
@@ -36,7 +37,8 @@ def add_parser(subparsers: Any) -> argparse.ArgumentParser:
         action="append",
         default=[],
         metavar="EFFECT:TARGET",
-        help="a rival model (repeat; 'current' is the model itself); default: the diagnosis's top two",
+        help=("a rival model (repeat; 'current' is the model itself); default: the two best by BIC of the model "
+              "and the diagnosis's candidates"),
     )
     p.add_argument("--t-end", type=float, default=None, help="horizon of the new experiment (h)")
     p.add_argument("--samples", type=int, default=None, help="sampling times per output")
@@ -219,12 +221,14 @@ def _discrimination(problem: Any, improvement: Any, wanted: list[tuple[str, str]
     from igbt_core.design import DesignError, DiscriminationObjective, rival
     from igbt_core.discovery import problem_for
 
+    from .designs import default_rivals
+
     candidates = {(c.effect, c.target): c for c in improvement.ranking.candidates}
     if not wanted:
-        top = list(improvement.ranking.candidates[:2])
-        if len(top) < 2:
-            raise DesignError("the diagnosis has fewer than two candidates; name rivals with --rival", field="rival")
-        wanted = [(c.effect, c.target) for c in top]
+        wanted = list(default_rivals([(c.effect, c.target, c.evidence.delta_bic)
+                                      for c in improvement.ranking.candidates]))
+        if len(wanted) < 2:
+            raise DesignError("the diagnosis fitted no candidate; name rivals with --rival", field="rival")
     if len(wanted) == 1:
         wanted = [("current", ""), *wanted] if wanted[0][0] != "current" else wanted
     rivals = []

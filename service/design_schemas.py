@@ -47,7 +47,7 @@ class DesignConstraintsIn(_In):
 
 class DesignCreate(_In):
     """A design request. ``rivals`` ``["EFFECT:TARGET", "current", …]`` (discrimination; default:
-    the current model and the diagnosis's top candidate); ``experiment_id``: redesign the FUTURE
+    the two best by BIC among the current model and the diagnosis's candidates); ``experiment_id``: redesign the FUTURE
     inputs of that (running) experiment instead of a new one (``id``, default ``design_N``)."""
 
     model_config = ConfigDict(extra="forbid", allow_inf_nan=False, json_schema_extra={"examples": [
@@ -152,13 +152,15 @@ def parse_rivals(texts: Sequence[str]) -> tuple[tuple[str, str], ...]:
 
 def design_input_from_request(req: Mapping[str, Any], config: Any, exps: Any, meas: Any,
                               params: Mapping[str, float | None], pk: int, seed: int,
-                              candidates: tuple[tuple[str, str, Mapping[str, float]], ...]) -> Any:
-    """The typed ``DesignInput`` of a stored request."""
+                              candidates: tuple[tuple[str, str, Mapping[str, float], float], ...]) -> Any:
+    """The typed ``DesignInput`` of a stored request (``candidates``: the diagnosis's
+    ``(effect, target, {name: value}, ΔBIC)``, best first)."""
     from .compute import DesignInput
+    from .designs import default_rivals
 
     rivals = parse_rivals(req.get("rivals") or [])
     if req.get("objective") == "discrimination" and not rivals:
-        rivals = (("current", ""), *((e, t) for e, t, _ in candidates[:1]))
+        rivals = default_rivals([(e, t, d) for e, t, _, d in candidates])
     if len(rivals) == 1 and rivals[0][0] != "current":
         rivals = (("current", ""), *rivals)
     return DesignInput(

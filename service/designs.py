@@ -42,8 +42,8 @@ if TYPE_CHECKING:
     from .compute import DesignInput
 
 __all__ = [
-    "SpaceOptions", "add_design", "compute_design", "design_space", "get_design", "list_designs", "next_queued",
-    "result_json", "store_result",
+    "SpaceOptions", "add_design", "compute_design", "default_rivals", "design_space", "get_design",
+    "link_runner_up_design", "list_designs", "next_queued", "result_json", "store_result",
 ]
 
 Range = tuple[str, float, float]
@@ -92,25 +92,39 @@ def design_space(spec: ModelSpec, experiments: Sequence[Experiment], measurement
     t_end = opts.t_end if opts.t_end is not None else ref.t_end
     inputs = _input_ranges(spec, experiments, opts.inputs)
     pieces = opts.pieces if opts.pieces is not None else (10 if inputs else 0)
-    ids = {e.id for e in experiments}
-    if opts.redesign:
-        new_id, t0 = ref.id, ref.t0
-        initial = {k: (float(v), float(v)) for k, v in ref.initial_state.items()}
-    else:
-        new_id = opts.new_id or next(f"design_{k}" for k in range(1, len(ids) + 2) if f"design_{k}" not in ids)
-        t0 = 0.0
-        initial = _initial_ranges(spec, ref, opts.initial)
-    template = replace(ref, id=new_id, role="fit", inputs={} if pieces else dict(ref.inputs), t_out=(), t0=t0)
-    plan = SamplingPlan(outputs, samples, opts.min_spacing, opts.window, opts.shared_sampling)
-    space = DesignSpace(template, t_end, plan, pieces, inputs if pieces else (), initial)
     constraints = Constraints(
         max_volume=opts.max_volume, volume=opts.volume, bounds={n: (lo, hi) for n, lo, hi in opts.bounds},
         total_input=dict(opts.total_input),
     )
+    plan = SamplingPlan(outputs, samples, opts.min_spacing, opts.window, opts.shared_sampling)
+    if opts.redesign:
+        space, baseline = _redesign_space(ref, measurements, plan, t_end, pieces, inputs)
+        return space, constraints, baseline
+    ids = {e.id for e in experiments}
+    new_id = opts.new_id or next(f"design_{k}" for k in range(1, len(ids) + 2) if f"design_{k}" not in ids)
+    template = replace(ref, id=new_id, role="fit", inputs={} if pieces else dict(ref.inputs), t_out=(), t0=0.0)
+    initial = _initial_ranges(spec, ref, opts.initial)
+    space = DesignSpace(template, t_end, plan, pieces, inputs if pieces else (), initial)
     times = uniform_times(ref.t0, ref.t_end, samples)
     baseline = Baseline(f"repeating {ref.id} ({samples} even samples)",
                         DesignPoint(ref.with_t_out(()), {o: times for o in outputs}))
     return space, constraints, baseline
+
+
+def _redesign_space(ref: Experiment, measurements: Sequence[Measurement], plan: SamplingPlan, t_end: float,
+                    pieces: int, inputs: tuple[InputRange, ...]) -> tuple[DesignSpace, Baseline]:
+    """A running experiment's future: its inputs as run up to the latest measurement, the pieces and
+    the samples after it (initial state fixed). The baseline continues it as planned, with the same
+    number of even samples after the latest measurement."""
+    t_lock = max((m.t for m in measurements if m.experiment_id == ref.id), default=ref.t0)
+    template = replace(ref, role="fit", inputs=dict(ref.inputs), t_out=())
+    initial = {k: (float(v), float(v)) for k, v in ref.initial_state.items()}
+    space = DesignSpace(template, t_end, plan, pieces, inputs if pieces else (), initial, t_free=float(t_lock))
+    t_plan = ref.t_end if ref.t_end > t_lock else t_end
+    times = uniform_times(float(t_lock), t_plan, plan.count)
+    baseline = Baseline(f"continuing {ref.id} as planned ({plan.count} even samples after t={t_lock:g})",
+                        DesignPoint(replace(ref, t_end=t_plan, t_out=()), {o: times for o in plan.outputs}))
+    return space, baseline
 
 
 def _input_ranges(spec: ModelSpec, experiments: Sequence[Experiment], given: Sequence[Range]) -> tuple[InputRange, ...]:
@@ -133,6 +147,66 @@ def _initial_ranges(spec: ModelSpec, ref: Experiment, given: Sequence[Range]) ->
             out[key] = (float(v) / 4.0, 4.0 * float(v))
     out.update(named)
     return out
+
+
+# ------------------------------------------------------------------------------ the rivals
+def default_rivals(ranked: Sequence[tuple[str, str, float]]) -> tuple[tuple[str, str], ...]:
+    """The rivals of a discrimination design nobody named, the same in the service and in
+    ``igbt design``: the two best by BIC among the current model (ΔBIC 0, ``("current", "")``) and
+    the diagnosis's fitted candidates ``(effect, target, ΔBIC against the current model)``. With a
+    missing effect that is the two best candidates; with an adequate model, the model and its
+    strongest challenger. Fewer than two: no candidate was fitted."""
+    pool = [("current", "", 0.0), *((e, t, float(d)) for e, t, d in ranked if math.isfinite(float(d)))]
+    pool.sort(key=lambda r: r[2])  # stable: the current model wins a tie
+    return tuple((e, t) for e, t, _ in pool[:2])
+
+
+def ranked_candidates(body: Mapping[str, Any] | None) -> tuple[tuple[str, str, float], ...]:
+    """``(effect, target, ΔBIC)`` of a stored diagnosis body's candidates (ΔBIC NaN when missing)."""
+    cands = body.get("candidates", []) if isinstance(body, Mapping) else []
+    out = []
+    for c in cands:
+        d = c.get("delta_bic")
+        out.append((str(c["effect"]), str(c["target"]), float(d) if isinstance(d, int | float) else math.nan))
+    return tuple(out)
+
+
+def link_runner_up_design(session: Session, study_id: str, model_version: int, revision: int,
+                          body: dict[str, Any], seed: int) -> dict[str, Any]:
+    """A diagnosis with a near-equivalent runner-up points to a real discrimination design between
+    the best candidate and the runner-up: one is queued (or an equal one still waiting or made on
+    the same data is reused) and ``runner_up.design`` says ``{"id", "status", "href", "rivals"}``."""
+    runner = body.get("runner_up")
+    cands = body.get("candidates") or []
+    if not isinstance(runner, dict) or not runner.get("near_equivalent") or not cands:
+        return body
+    rivals = [f"{cands[0]['effect']}:{cands[0]['target']}", f"{runner['effect']}:{runner['target']}"]
+    row = _reusable_design(session, study_id, model_version, revision, rivals)
+    if row is None:
+        from .design_schemas import DesignCreate
+        from .jobs import DESIGN, enqueue
+
+        request = DesignCreate(objective="discrimination", rivals=rivals, seed=seed).model_dump()
+        row = add_design(session, study_id, model_version, revision, request, seed)
+        enqueue(session, study_id, row.pk, kind=DESIGN)
+    link = {"id": row.pk, "status": row.status, "href": f"/design/{row.pk}", "rivals": rivals}
+    text = (f" Design {row.pk} (GET /design/{row.pk}) is the discrimination experiment between "
+            f"{rivals[0]} and {rivals[1]}; POST /design/{row.pk}/apply runs it.")
+    disc = dict(runner.get("discrimination") or {})
+    if disc:
+        disc["text"] = str(disc.get("text", "")) + text
+    new_runner = {**runner, "design": link, **({"discrimination": disc} if disc else {})}
+    return {**body, "runner_up": new_runner, "recommendation": str(body.get("recommendation", "")) + text}
+
+
+def _reusable_design(session: Session, study_id: str, model_version: int, revision: int,
+                     rivals: list[str]) -> DesignRow | None:
+    for row in reversed(list_designs(session, study_id)):
+        same = (row.model_version == model_version and row.request.get("objective") == "discrimination"
+                and list(row.request.get("rivals") or []) == rivals and row.applied_to is None)
+        if same and (row.status in ("queued", "running") or (row.status == "done" and row.revision == revision)):
+            return row
+    return None
 
 
 # ------------------------------------------------------------------------------ the design job
@@ -176,7 +250,7 @@ def _discrimination(problem: Any, x: np.ndarray, job: DesignInput) -> Any:
     from igbt_core.discovery import apply_effect, problem_for
 
     rivals = []
-    fitted = {(e, t): p for e, t, p in job.candidates}
+    fitted = {(e, t): p for e, t, p, _ in job.candidates}
     for effect, target in job.rivals:
         if effect == "current":
             rivals.append(rival(f"current ({problem.model.name})", problem, x))

@@ -168,8 +168,7 @@ def _runner_up(r: RunnerUp | None) -> dict[str, Any] | None:
                            "margin_bic": _num(r.margin_bic), "near_equivalent": r.near_equivalent}
     if r.discrimination is not None:
         d = r.discrimination
-        out["discrimination"] = {"current": _difference(d.current), "proposed": _difference(d.proposed),
-                                 "hint": d.hint, "text": d.text}
+        out["discrimination"] = {"current": _difference(d.current), "hint": d.hint, "text": d.text}
     return out
 
 

@@ -150,9 +150,15 @@ class MaxDifferencePublic(_DiagnosisPart):
 
 class DiscriminationPublic(_DiagnosisPart):
     current: MaxDifferencePublic | None = None
-    proposed: MaxDifferencePublic | None = None
     hint: str | None = None
     text: str | None = None
+
+
+class RunnerUpDesignPublic(_DiagnosisPart):
+    id: int | None = Field(None, description="the design's id: GET /design/{id}, POST /design/{id}/apply")
+    status: str | None = Field(None, description="its status when the diagnosis was stored")
+    href: str | None = None
+    rivals: list[str] | None = None
 
 
 class RunnerUpPublic(_DiagnosisPart):
@@ -162,6 +168,8 @@ class RunnerUpPublic(_DiagnosisPart):
     margin_bic: Num = None
     near_equivalent: bool | None = None
     discrimination: DiscriminationPublic | None = Field(None, description="only when near-equivalent")
+    design: RunnerUpDesignPublic | None = Field(
+        None, description="only when near-equivalent: the discrimination design queued with the diagnosis")
 
 
 class SkippedCandidatePublic(_DiagnosisPart):

@@ -32,6 +32,7 @@ from dataclasses import dataclass
 from datetime import timedelta
 from typing import Any
 
+import numpy as np
 from sqlalchemy import Engine
 from sqlalchemy.orm import Session
 
@@ -121,8 +122,12 @@ def design_input(session: Session, plan: JobPlan, config: Any, exps: tuple[Exper
     body = est.body if est is not None and isinstance(est.body, dict) else {}
     params = {n: (p.get("value") if isinstance(p, dict) else None) for n, p in (body.get("parameters") or {}).items()}
     diag = store.get_diagnostics(session, plan.study_id, row.model_version, est.revision) if est else None
-    cands = diag.body.get("candidates", []) if diag is not None and isinstance(diag.body, dict) else []
-    candidates = tuple((c["effect"], c["target"], dict(c.get("parameters") or {})) for c in cands)
+    if diag is None:  # the diagnosis the design was requested on (the estimate has moved on since)
+        diag = store.get_diagnostics(session, plan.study_id, row.model_version, row.revision)
+    body_d = diag.body if diag is not None and isinstance(diag.body, dict) else {}
+    ranked = designs.ranked_candidates(body_d)
+    candidates = tuple((e, t, dict(c.get("parameters") or {}), d)
+                       for (e, t, d), c in zip(ranked, body_d.get("candidates", []), strict=True))
     return design_input_from_request(row.request, config, exps, meas, params, row.pk, row.seed, candidates)
 
 
@@ -167,6 +172,9 @@ def execute_job(context: ComputeContext, job: jobs.ClaimedJob, plan: JobPlan, co
             session.rollback()
             return "lost"
         if plan.kind == jobs.DIAGNOSE:
+            assert isinstance(job_in, DiagnoseInput)
+            body = designs.link_runner_up_design(session, plan.study_id, plan.model_version, plan.revision, body,
+                                                 _design_seed(job_in.seed))
             store.put_diagnostics(session, plan.study_id, plan.model_version, plan.revision, "ok", body, None,
                                   job.pk)
         else:
@@ -176,6 +184,11 @@ def execute_job(context: ComputeContext, job: jobs.ClaimedJob, plan: JobPlan, co
             store.put_online_state(session, plan.study_id, plan.model_version, plan.revision, state)
         notify_in_transaction(session, plan.study_id)
     return status
+
+
+def _design_seed(seed: tuple[int, ...]) -> int:
+    """The seed of the design a diagnosis queues: from the diagnosis's (study seed, revision)."""
+    return int(np.random.SeedSequence(list(seed)).generate_state(1)[0] % (2**31 - 1))
 
 
 def _store_design(write: Any, job: jobs.ClaimedJob, plan: JobPlan, job_in: DesignInput, result: Any) -> str:

@@ -20,7 +20,8 @@ __all__ = [
     "Discrimination", "Estimate", "Experiment", "ExperimentList", "InputHistory", "InputsVersion", "Job",
     "MaxDifference", "Measurement", "MeasurementAck", "MeasurementList", "MeasurementRecord", "Model", "ModelChange",
     "ModelVersion", "ModelVersionList", "NewParameter", "ParameterEstimate", "Prediction", "RankingSettings",
-    "RunnerUp", "SeriesTest", "SkippedCandidate", "Study", "ValidationDiagnosis", "VersionError", "VersionParameter",
+    "RunnerUp", "RunnerUpDesign", "SeriesTest", "SkippedCandidate", "Study", "ValidationDiagnosis", "VersionError",
+    "VersionParameter",
 ]
 
 Inputs = dict[str, list[list[float]]]
@@ -393,12 +394,20 @@ class MaxDifference(_ItemAccess, BaseResponse):
 
 
 class Discrimination(_ItemAccess, BaseResponse):
-    """Two near-equivalent candidates: how far apart they are now, and on the experiment proposed."""
+    """Two near-equivalent candidates: how far apart they are now, and what separates such a pair."""
 
     current: MaxDifference | None = None
-    proposed: MaxDifference | None = None
     hint: str | None = None
     text: str | None = None
+
+
+class RunnerUpDesign(_ItemAccess, BaseResponse):
+    """The discrimination design the service queued with the diagnosis (``client.design.get(id)``)."""
+
+    id: int | None = None
+    status: str | None = None
+    href: str | None = None
+    rivals: list[str] | None = None
 
 
 class RunnerUp(_ItemAccess, BaseResponse):
@@ -408,6 +417,7 @@ class RunnerUp(_ItemAccess, BaseResponse):
     margin_bic: float | None = None
     near_equivalent: bool | None = None
     discrimination: Discrimination | None = None
+    design: RunnerUpDesign | None = None
 
 
 class SkippedCandidate(_ItemAccess, BaseResponse):

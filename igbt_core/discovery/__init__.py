@@ -14,7 +14,8 @@ module                             stage
 ``refit``                          refitting baseline and candidates with the same budget
 ``candidates``                     one candidate refitted, with its :class:`Evidence`
 ``ranking``                        significance, order, runner-up, verdict → :class:`Ranking`
-``discrimination``, ``variants``   the experiment that separates two near-equivalent candidates
+``discrimination``                 how far apart two near-equivalent candidates are now
+``variants``                       fixed perturbations of experiments (the design benchmark's baseline)
 ``improve``                        :func:`analyse_improvements` → :class:`ImprovementResult`
 =================================  ============================================================
 """

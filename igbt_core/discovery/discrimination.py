@@ -1,10 +1,12 @@
-"""Rivals: when two candidates explain the data nearly equally well, which experiment separates them?
+"""Rivals: when two candidates explain the data nearly equally well, how far apart are they now?
 
-Both fitted candidate models are simulated on the current experiments and on variations of them
-(:func:`~igbt_core.discovery.variants.experiment_variants`, 60 points per horizon); the
-difference is measured in units of the noise σ at the mean prediction, ``|y_a − y_b|/σ(ȳ)``, and
-the largest one names the output, time and experiment. Documented near-equivalent pairs carry a
-hint that says why they are interchangeable and what separates them.
+Both fitted candidate models are simulated on the current experiments (60 points per horizon);
+the difference is measured in units of the noise σ at the mean prediction, ``|y_a − y_b|/σ(ȳ)``,
+and the largest one names the output, time and experiment. Documented near-equivalent pairs carry
+a hint that says why they are interchangeable and what separates them. The experiment that
+separates them is designed by :mod:`igbt_core.design` (a discrimination design between the two,
+queued by the service with the diagnosis, ``igbt design --rival A --rival B`` offline);
+:func:`max_difference` also values any given experiments (the benchmark's fixed variants).
 """
 
 from __future__ import annotations
@@ -16,7 +18,6 @@ from typing import Any
 import numpy as np
 
 from igbt_core.discovery.candidates import CandidateEffect
-from igbt_core.discovery.variants import experiment_variants
 from igbt_core.estimation.problem import Problem
 from igbt_core.simulate.batch import simulate
 from igbt_core.simulate.experiment import Experiment
@@ -61,10 +62,9 @@ class MaxDifference:
 
 @dataclass(frozen=True)
 class Discrimination:
-    """How far apart two candidates are on the current experiments and on the best variant."""
+    """How far apart two candidates are on the current experiments, and what separates such a pair."""
 
     current: MaxDifference
-    proposed: MaxDifference
     hint: str
     text: str
 
@@ -103,15 +103,13 @@ def max_difference(
 
 
 def discriminate(a: CandidateEffect, b: CandidateEffect, problem: Problem) -> Discrimination:
-    """``a`` against its runner-up ``b``: their difference now, and the variant that separates them most."""
+    """``a`` against its runner-up ``b``: their largest difference on the experiments run so far."""
     fit_exps = [(f"{e.id} (as run)", e) for e in problem.fit_experiments]
     current = max_difference(a, b, fit_exps, problem.noise)
-    proposed = max_difference(a, b, experiment_variants(problem.model, list(problem.experiments)), problem.noise)
     hint = NEAR_EQUIVALENT.get(frozenset({a.effect, b.effect}), "")
-    text = f"On the current experiments {a.label} and {b.label} differ by at most {current.max_difference_sigma:.1f} σ."
-    if proposed.experiment:
-        text += (
-            f" The experiment that separates them most: {proposed.experiment} — they differ by "
-            f"{proposed.max_difference_sigma:.1f} σ in {proposed.output} at {proposed.t:.3g} h."
-        )
-    return Discrimination(current=current, proposed=proposed, hint=hint, text=(text + " " + hint).strip())
+    text = (
+        f"On the current experiments {a.label} and {b.label} differ by at most {current.max_difference_sigma:.1f} σ;"
+        f" a discrimination design between them ({a.effect}:{a.target} vs {b.effect}:{b.target}) gives the"
+        " experiment that tells them apart."
+    )
+    return Discrimination(current=current, hint=hint, text=(text + " " + hint).strip())

@@ -47,6 +47,7 @@ CLIENT_MODEL: dict[str, type[BaseModel]] = {
     "PredictPublic": ig.Prediction,
     "RankingSettingsPublic": _models.RankingSettings,  # a part of DiagnosticsPublic
     "RunnerUpPublic": _models.RunnerUp,  # a part of DiagnosticsPublic
+    "RunnerUpDesignPublic": _models.RunnerUpDesign,  # a part of DiagnosticsPublic
     "SeriesTestPublic": _models.SeriesTest,  # a part of DiagnosticsPublic
     "SkippedCandidatePublic": _models.SkippedCandidate,  # a part of DiagnosticsPublic
     "StudyPublic": ig.Study,

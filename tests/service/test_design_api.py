@@ -14,7 +14,7 @@ from sqlalchemy import update
 
 from igbt_core.models import fedbatch
 from igbt_core.study.casestudy import case_study
-from service import Worker, store
+from service import Worker, designs, store
 from service.db import write_session
 from service.models import Job
 from service.routes.design import future_inputs
@@ -111,6 +111,10 @@ def test_future_inputs_keep_the_past() -> None:
                                                      [24.0, 48.0, 7.0]]}
 
 
+def _level(inputs: dict[str, Any], t: float) -> float:
+    return sum(v for a_, b_, v in inputs.get("u_S", []) if a_ < t < b_)
+
+
 def test_redesign_replaces_only_the_future_and_keeps_a_concurrent_measurement(env: Env) -> None:
     _study_with_estimate(env)
     r = env.post("/design", {"experiment_id": "AV1", "inputs": {"u_S": [0.0, 0.003]}, **SMALL})
@@ -119,6 +123,13 @@ def test_redesign_replaces_only_the_future_and_keeps_a_concurrent_measurement(en
     _run(env)
     got = env.client.get(f"/design/{pk}?wait=2", headers=env.h("read")).json()
     assert got["status"] == "done", got
+    planned = env.client.get("/experiments/AV1", headers=env.h("read")).json()["inputs"]
+    res = got["result"]
+    # what is designed and valued is the future only: the past as run, every sample after t = 14
+    for t in np.linspace(0.1, 13.9, 30):
+        assert _level(res["design"]["inputs"], t) == pytest.approx(_level(planned, t))
+    assert min(min(ts) for ts in res["design"]["t_samples"].values()) > 14.0
+    assert res["baseline"].startswith("continuing AV1 as planned")
     # a measurement arrives while the design was being computed
     late = {"t": 16.0, "output": "c_S", "value": 4.0}
     assert env.post("/experiments/AV1/measurements", {"measurements": [late]}).status_code in (200, 201, 202)
@@ -129,13 +140,11 @@ def test_redesign_replaces_only_the_future_and_keeps_a_concurrent_measurement(en
     assert a.status_code == 200, a.text
     exp = env.client.get("/experiments/AV1", headers=env.h("read")).json()
     assert exp["n_measurements"] == 9
-    def value(inputs: dict[str, Any], t: float) -> float:
-        return sum(v for a_, b_, v in inputs.get("u_S", []) if a_ < t < b_)
     for t in np.linspace(0.1, 15.9, 40):  # the past up to the latest measurement (t = 16) is unchanged
-        assert value(exp["inputs"], t) == pytest.approx(value(old_inputs, t))
+        assert _level(exp["inputs"], t) == pytest.approx(_level(old_inputs, t))
     designed = got["result"]["design"]["inputs"]
     for t in (20.0, 30.0, 40.0):
-        assert value(exp["inputs"], t) == pytest.approx(value(designed, t))
+        assert _level(exp["inputs"], t) == pytest.approx(_level(designed, t))
     hist = env.client.get("/experiments/AV1/inputs", headers=env.h("read")).json()
     assert len(hist["history"]) >= 1
 
@@ -174,3 +183,63 @@ def test_what_only_the_numerics_find_is_the_failed_status_with_the_field(env: En
     assert got["status"] == "failed" and got["result"] is None, got
     assert got["error"]["field"] == "constraints" and got["error"]["message"]
     assert_error(env.post(f"/design/{got['id']}/apply", {}), 409, "conflict", "status")
+
+
+# ------------------------------------------------------------------ the rivals nobody named
+def test_default_rivals_are_the_two_best_by_bic_of_the_model_and_its_candidates() -> None:
+    from service.designs import default_rivals
+
+    found = [("maintenance", "m_S", -36.8), ("death", "m_X", -28.4), ("haldane", "r_X", -3.0)]
+    assert default_rivals(found) == (("maintenance", "m_S"), ("death", "m_X"))
+    challenged = [("haldane", "r_X", 1.5), ("death", "m_X", 4.0)]  # an adequate model: it and its challenger
+    assert default_rivals(challenged) == (("current", ""), ("haldane", "r_X"))
+    assert default_rivals([("lag", "r_X", float("nan")), ("death", "m_X", -2.0)]) == (("death", "m_X"),
+                                                                                      ("current", ""))
+    assert default_rivals([("death", "m_X", 0.0)]) == (("current", ""), ("death", "m_X"))  # a tie: the model first
+    assert default_rivals([]) == (("current", ""),)
+
+
+def _near_equivalent_diagnosis(job: Any) -> dict[str, Any]:
+    """What the diagnose job returns for a pair 1 BIC apart (the numbers of a stored diagnosis; the
+    real ranking is tested in tests/core/test_improve.py): Haldane vs death on the case-study fit."""
+    values = dict(zip(fedbatch().parameter_names, (float(v) for v in case_study().pseudo_true_paper), strict=True))
+    cands = [{"effect": "haldane", "target": "r_X", "delta_bic": -12.0, "parameters": values | {"K_ISX": 5.0}},
+             {"effect": "death", "target": "m_X", "delta_bic": -11.0, "parameters": values | {"k_d": 0.002}}]
+    runner = {"effect": "death", "target": "m_X", "delta_bic": -11.0, "margin_bic": 1.0, "near_equivalent": True,
+              "discrimination": {"current": {"max_difference_sigma": 0.4}, "hint": "", "text": "close."}}
+    return {"candidates": cands, "runner_up": runner, "verdict": "effect_found", "recommendation": "Add haldane."}
+
+
+@pytest.mark.slow
+def test_a_near_equivalent_runner_up_points_to_a_real_discrimination_design(env: Env) -> None:
+    """The diagnosis queues the discrimination design of its best pair, the runner-up section links
+    it, a second look at the same diagnosis reuses it, and the worker computes it for real."""
+    _study_with_estimate(env)
+    assert env.client.get("/diagnostics", headers=env.h("read")).status_code == 200  # queues the diagnose job
+    w = Worker(env.settings, engine=env.app.state.engine, worker_id="d", kinds=("diagnose",),
+               diagnose=_near_equivalent_diagnosis)
+    try:
+        assert w.run_once()
+    finally:
+        w.executor.shutdown()
+    diag = env.client.get("/diagnostics", headers=env.h("read")).json()
+    link = diag["runner_up"]["design"]
+    assert link["rivals"] == ["haldane:r_X", "death:m_X"] and link["href"] == f"/design/{link['id']}"
+    assert f"POST /design/{link['id']}/apply" in diag["runner_up"]["discrimination"]["text"]
+    listed = env.client.get("/design", headers=env.h("read")).json()
+    assert listed["count"] == 1 and listed["data"][0]["request"]["rivals"] == link["rivals"]
+    with write_session(env.app.state.write_sessions) as s:  # the same diagnosis again: the queued design is reused
+        study = store.lock_study(s, env.study)
+        again = designs.link_runner_up_design(s, env.study, study.model_version, study.revision,
+                                              _near_equivalent_diagnosis(None), seed=1)
+    assert again["runner_up"]["design"]["id"] == link["id"]
+    assert env.client.get("/design", headers=env.h("read")).json()["count"] == 1
+    _run(env)
+    got = env.client.get(f"/design/{link['id']}?wait=2", headers=env.h("read")).json()
+    assert got["status"] == "done", got
+    res = got["result"]
+    assert res["rivals"] == ["haldane(r_X)", "death(m_X)"]
+    # the designed experiment separates the pair (Buzzi-Ferraris) more than repeating the last one does;
+    # the refitted (robust) separation needs real fits of both rivals and is checked in tests/core/test_design.py
+    assert res["separation_sigma"] > res["baseline_separation_sigma"] > 0
+    assert res["part_most"][0]["rivals"] == res["rivals"] and len(res["predictions"]) == 2

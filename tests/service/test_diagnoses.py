@@ -82,8 +82,8 @@ def test_the_report_json_has_the_documented_keys_and_strict_json(report: dict[st
     runner = report["runner_up"]
     assert set(runner) == {"effect", "target", "delta_bic", "margin_bic", "near_equivalent", "discrimination"}
     assert runner["near_equivalent"] is True  # close_margin 1e9: every runner-up is discriminated
-    assert set(runner["discrimination"]) == {"current", "proposed", "hint", "text"}
-    assert set(runner["discrimination"]["proposed"]) == {"experiment", "output", "t", "max_difference_sigma"}
+    assert set(runner["discrimination"]) == {"current", "hint", "text"}
+    assert set(runner["discrimination"]["current"]) == {"experiment", "output", "t", "max_difference_sigma"}
     assert report["skipped"] == [] and report["verdict"] == "effect_found"
 
 
