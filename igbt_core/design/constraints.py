@@ -92,7 +92,7 @@ def _initial_range(space: DesignSpace, name: str) -> tuple[float, float] | None:
 def _least_total(space: DesignSpace, name: str) -> float:
     for r in space.inputs:
         if r.name == name and space.pieces:
-            return float(r.lower) * (space.t_end - space.t0)
+            return float(r.lower) * (space.t_end - space.t_start) + space.past_total(name)
     return sum((float(b) - float(a)) * float(v) for a, b, v in space.template.inputs.get(name, []))
 
 

@@ -106,6 +106,9 @@ class DesignSpace:
     ``initial``: ranges ``(lo, hi)`` of initial values (``lo == hi`` fixes a value).
     ``inputs``: ranges of the inputs designed on ``pieces`` equal pieces of ``[t0, t_end]``
     (``pieces = 0``: no input, a batch).
+    ``t_free``: a redesign of a running experiment — before ``t_free`` (its latest measurement)
+    the template's inputs stay as run, the pieces cover ``[t_free, t_end]`` and the samples
+    (default window) lie after it; the criterion then values exactly what ``apply`` changes.
     """
 
     template: Experiment
@@ -114,11 +117,15 @@ class DesignSpace:
     pieces: int = 0
     inputs: tuple[InputRange, ...] = ()
     initial: Mapping[str, tuple[float, float]] = field(default_factory=dict)
+    t_free: float | None = None
 
     def __post_init__(self) -> None:
         t0 = self.template.t0
         if not math.isfinite(self.t_end) or self.t_end <= t0:
             raise DesignError(f"the horizon ends at or before its start t0 = {t0:g} (the past)", field="t_end")
+        if self.t_free is not None and not (math.isfinite(self.t_free) and t0 <= self.t_free < self.t_end):
+            raise DesignError(f"the horizon {self.t_end:g} is not after the latest measurement at t={self.t_free:g}",
+                              field="t_end")
         if not 0 <= self.pieces <= MAX_SEGMENTS:
             raise DesignError(f"must be between 0 and {MAX_SEGMENTS}", field="pieces")
         if self.pieces and not self.inputs:
@@ -142,9 +149,10 @@ class DesignSpace:
         if not (math.isfinite(s.min_spacing) and s.min_spacing >= 0):
             raise DesignError("must be a finite number ≥ 0", field="sampling.min_spacing")
         lo, hi = self.window
-        if not (math.isfinite(lo) and math.isfinite(hi)) or lo >= hi or lo < self.t0 or hi > self.t_end:
+        if not (math.isfinite(lo) and math.isfinite(hi)) or lo >= hi or lo < self.t_start or hi > self.t_end:
             raise DesignError(
-                f"must satisfy t0 = {self.t0:g} ≤ start < end ≤ t_end = {self.t_end:g}", field="sampling.window"
+                f"must satisfy {self._start_name} = {self.t_start:g} ≤ start < end ≤ t_end = {self.t_end:g}",
+                field="sampling.window",
             )
         if (s.count - 1) * s.min_spacing > hi - lo + 1e-9:
             raise DesignError(
@@ -165,23 +173,33 @@ class DesignSpace:
         return float(self.template.t0)
 
     @property
+    def t_start(self) -> float:
+        """Where the designed part begins: ``t_free`` for a redesign, else ``t0``."""
+        return self.t0 if self.t_free is None else float(self.t_free)
+
+    @property
+    def _start_name(self) -> str:
+        return "t0" if self.t_free is None else "the latest measurement"
+
+    @property
     def window(self) -> tuple[float, float]:
         w = self.sampling.window
-        return (self.t0, float(self.t_end)) if w is None else (float(w[0]), float(w[1]))
+        return (self.t_start, float(self.t_end)) if w is None else (float(w[0]), float(w[1]))
 
     @cached_property
     def candidate_times(self) -> np.ndarray:
-        """Candidate sampling times: an even grid of the window, without ``t0`` (the initial state is set)."""
+        """Candidate sampling times: an even grid of the window, after ``t0`` (the initial state is
+        set) or, for a redesign, after the latest measurement."""
         s = self.sampling
         n = s.grid_points or max(25, min(61, 3 * s.count + 1))
         lo, hi = self.window
         grid = np.linspace(lo, hi, n)
-        return grid[grid > self.t0 + 1e-12]
+        return grid[grid > self.t_start + 1e-12]
 
     @cached_property
     def piece_edges(self) -> np.ndarray:
         """(pieces + 1,) switch times of the designed inputs."""
-        return np.linspace(self.t0, self.t_end, self.pieces + 1)
+        return np.linspace(self.t_start, self.t_end, self.pieces + 1)
 
     @cached_property
     def _variable_initial(self) -> tuple[str, ...]:
@@ -218,12 +236,22 @@ class DesignSpace:
         inputs = {k: [list(map(float, p)) for p in v] for k, v in self.template.inputs.items() if k not in designed}
         for i, r in enumerate(self.inputs[: len(self.inputs) if self.pieces else 0]):
             levels = z[i * self.pieces : (i + 1) * self.pieces]
-            inputs[r.name] = [[float(edges[k]), float(edges[k + 1]), float(v)] for k, v in enumerate(levels)]
+            inputs[r.name] = self._past(r.name) + [
+                [float(edges[k]), float(edges[k + 1]), float(v)] for k, v in enumerate(levels)
+            ]
         x0 = dict(self.template.initial_state)
         x0.update({k: float(lo) for k, (lo, hi) in self.initial.items() if hi <= lo})
         offset = len(self.inputs) * self.pieces
         x0.update({k: float(z[offset + j]) for j, k in enumerate(self._variable_initial)})
         return replace(self.template, initial_state=x0, inputs=inputs, t_end=float(self.t_end), t_out=())
+
+    def _past(self, name: str) -> list[list[float]]:
+        """A redesign's input ``name`` as run before ``t_free`` (nothing for a new experiment)."""
+        if self.t_free is None:
+            return []
+        t = float(self.t_free)
+        pieces = ([float(a), min(float(b), t), float(v)] for a, b, v in self.template.inputs.get(name, []))
+        return [p for p in pieces if p[0] < t and p[1] > p[0]]
 
     def encode(self, experiment: Experiment) -> np.ndarray:
         """The vector of ``experiment`` if the space can express it (else ``DesignError`` naming the field)."""
@@ -250,10 +278,16 @@ class DesignSpace:
         return out
 
     def input_totals(self, Z: np.ndarray) -> dict[str, np.ndarray]:
-        """``∫ u dt`` of every designed input for each row of ``Z`` (n, dimension) → {input: (n,)}."""
+        """``∫ u dt`` of every designed input over the whole run for each row of ``Z`` (n, dimension)
+        → {input: (n,)} (a redesign's past included)."""
         Z = np.atleast_2d(np.asarray(Z, dtype=float))
         widths = np.diff(self.piece_edges)
-        return {r.name: Z[:, i * self.pieces : (i + 1) * self.pieces] @ widths for i, r in enumerate(self.inputs)}
+        return {r.name: Z[:, i * self.pieces : (i + 1) * self.pieces] @ widths + self.past_total(r.name)
+                for i, r in enumerate(self.inputs)}
+
+    def past_total(self, name: str) -> float:
+        """``∫ u dt`` of input ``name`` before ``t_free`` (a redesign's past; 0 for a new experiment)."""
+        return float(sum((b - a) * v for a, b, v in self._past(name)))
 
     # ------------------------------------------------------------------ sampling
     def uniform_samples(self) -> dict[str, tuple[float, ...]]:
@@ -261,7 +295,7 @@ class DesignSpace:
         lo, hi = self.window
         times = (
             uniform_times(lo, hi, self.sampling.count)
-            if lo <= self.t0
+            if lo <= self.t_start
             else tuple(float(t) for t in np.linspace(lo, hi, self.sampling.count))
         )
         return {o: times for o in self.sampling.outputs}

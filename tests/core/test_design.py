@@ -178,6 +178,24 @@ def test_vector_and_experiment_map_both_ways():
     np.testing.assert_allclose(space.input_totals(z)["u"], [2.5])
 
 
+def test_a_redesign_keeps_the_past_and_designs_only_after_the_latest_measurement():
+    run = Experiment("F1", {"s": 0.0, "V": 1.0}, 10.0, inputs={"u": [[0.0, 3.0, 0.2], [3.0, 10.0, 0.6]]})
+    space = DesignSpace(run, 10.0, SamplingPlan(("y",), 3), pieces=2, inputs=(InputRange("u", 0.0, 1.0),),
+                        t_free=4.0)
+    exp = space.decode(np.array([0.1, 0.9]))
+    assert exp.inputs["u"] == [[0.0, 3.0, 0.2], [3.0, 4.0, 0.6], [4.0, 7.0, 0.1], [7.0, 10.0, 0.9]]
+    np.testing.assert_allclose(space.input_totals(np.array([0.1, 0.9]))["u"], [0.6 + 0.6 + 0.3 + 2.7])
+    assert space.window == (4.0, 10.0) and space.candidate_times.min() > 4.0
+    assert min(space.uniform_samples()["y"]) > 4.0
+    with pytest.raises(DesignError) as info:  # a horizon not after the latest measurement
+        DesignSpace(run, 10.0, SamplingPlan(("y",), 3), pieces=2, inputs=(InputRange("u", 0.0, 1.0),), t_free=10.0)
+    assert info.value.field == "t_end"
+    with pytest.raises(DesignError) as info:  # no samples in the past
+        DesignSpace(run, 10.0, SamplingPlan(("y",), 3, window=(2.0, 10.0)), pieces=2,
+                    inputs=(InputRange("u", 0.0, 1.0),), t_free=4.0)
+    assert info.value.field == "sampling.window"
+
+
 @pytest.mark.parametrize(
     ("make", "field"),
     [
