@@ -159,6 +159,7 @@ class RunnerUpDesignPublic(_DiagnosisPart):
     status: str | None = Field(None, description="its status when the diagnosis was stored")
     href: str | None = None
     rivals: list[str] | None = None
+    command: str | None = Field(None, description="igbt diagnose (offline): the igbt design command of the pair")
 
 
 class RunnerUpPublic(_DiagnosisPart):

@@ -408,6 +408,7 @@ class RunnerUpDesign(_ItemAccess, BaseResponse):
     status: str | None = None
     href: str | None = None
     rivals: list[str] | None = None
+    command: str | None = None
 
 
 class RunnerUp(_ItemAccess, BaseResponse):

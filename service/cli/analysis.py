@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import shlex
 import time
 from pathlib import Path
 from typing import Any
@@ -86,6 +87,7 @@ def _cmd_diagnose(args: argparse.Namespace) -> int:
         n_sim=args.nsim,
         n_ref=args.nref,
     ))
+    report = _link_design_command(report, args)
 
     def human(d: dict[str, Any]) -> str:
         lines = [d.get("summary", ""), ""]
@@ -105,6 +107,23 @@ def _cmd_diagnose(args: argparse.Namespace) -> int:
     print_result(report, args.json, human)
     return 0
 
+
+
+def _link_design_command(report: dict[str, Any], args: argparse.Namespace) -> dict[str, Any]:
+    """Offline, a near-equivalent runner-up points to the command that designs the experiment
+    telling the pair apart (the service queues that design itself, ``runner_up.design``)."""
+    runner, cands = report.get("runner_up"), report.get("candidates") or []
+    if not isinstance(runner, dict) or not runner.get("near_equivalent") or not cands:
+        return report
+    rivals = [f"{cands[0]['effect']}:{cands[0]['target']}", f"{runner['effect']}:{runner['target']}"]
+    command = " ".join([
+        "igbt design", shlex.quote(str(args.dataset)), "--model", shlex.quote(str(args.model)),
+        "--objective discrimination", *(f"--rival {r}" for r in rivals),
+        *(["--noise", shlex.quote(str(args.noise))] if args.noise else []), f"--seed {args.seed}",
+    ])
+    text = f" Run `{command}` for the experiment that tells them apart."
+    return {**report, "runner_up": {**runner, "design": {"rivals": rivals, "command": command}},
+            "recommendation": str(report.get("recommendation", "")) + text}
 
 
 def _add_diagnose(sub: Any) -> argparse.ArgumentParser:
