@@ -23,6 +23,7 @@ from typing import Any
 
 import numpy as np
 
+from igbt_core.benchmarks.design_plant import precision_on_the_plant
 from igbt_core.design import (
     Baseline,
     Constraints,
@@ -131,8 +132,33 @@ def random_feasible_designs(
     return out
 
 
-def bench_precision(seed: int = 0, budget: int = 1000, n_random: int = 50) -> dict[str, Any]:
-    """Gain in det(F_total) of the D-optimal fed-batch against repeating AV2 and the best random design."""
+def case_study_plant() -> Plant:
+    """The case study's plant (the pinned data were simulated from it): Haldane substrate inhibition
+    (eq 18, K_IS = 10 g/L) at the plant parameters, case-study noise."""
+    from igbt_core.models.builtin import fedbatch_haldane
+    from igbt_core.study.casestudy import case_study
+
+    cs = case_study()
+    return Plant(fedbatch_haldane(cs.K_IS), np.asarray(cs.plant_params, float), NoiseModel.case_study())
+
+
+def _plant_checks(case: PrecisionCase, result: Any, seeds: int) -> dict[str, Any] | None:
+    """The design run on the case study's plant, and on the model itself at the estimate (control)."""
+    if not seeds:
+        return None
+    control = Plant(case.problem.model, 10.0**case.x_log10, case.problem.noise)
+    return {
+        "case_study_plant": precision_on_the_plant(case.problem, case.x_log10, case_study_plant(), result,
+                                                   n_seeds=seeds),
+        "model_at_estimate": precision_on_the_plant(case.problem, case.x_log10, control, result, n_seeds=seeds,
+                                                    rerun_existing=True),
+    }
+
+
+def bench_precision(seed: int = 0, budget: int = 1000, n_random: int = 50, plant_seeds: int = 20) -> dict[str, Any]:
+    """Gain in det(F_total) of the D-optimal fed-batch against repeating AV2 and the best random
+    design; then the design run on the plant with ``plant_seeds`` noise seeds (predicted against
+    realised RSE after it, :func:`~igbt_core.benchmarks.design_plant.precision_on_the_plant`)."""
     case = case_study_precision(seed)
     objective = precision_objective(case.problem, case.x_log10)
     t0 = time.perf_counter()
@@ -166,6 +192,7 @@ def bench_precision(seed: int = 0, budget: int = 1000, n_random: int = 50) -> di
         "ci_before": {c.name: c.rse for c in result.precision.ci_before} if result.precision else None,
         "ci_after": {c.name: c.rse for c in result.precision.ci_after} if result.precision else None,
         "text": result.text,
+        "plant": _plant_checks(case, result, plant_seeds),
     }
 
 
