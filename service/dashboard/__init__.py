@@ -7,9 +7,11 @@ package, and two small helpers the page uses besides the public API.
   ``plotly`` PyPI package (gzip when accepted), so the page needs no internet.
 * ``GET /dashboard/events`` (read role): server-sent events, one ``state`` event
   ``{"revision", "model_version", "estimate_revision", "estimate_status", "estimate_created_at",
-  "job_status", "diagnose_job", "model_versions"}`` at the start and whenever it changes
+  "job_status", "diagnose_job", "model_versions", "design"}`` at the start and whenever it changes
   (``job_status``: the newest re-identification job; ``diagnose_job``: ``"<id>:<status>"`` of the
-  newest diagnosis job, if any). A stream lasts at most
+  newest diagnosis job, if any; ``design``: ``"<newest id>:<its status>:<count>:<finished>:<applied>"``
+  of the study's designs — it changes when one is proposed, starts, finishes or is applied, so the
+  page re-reads ``GET /design`` only then). A stream lasts at most
   ``IGBT_LONG_POLL_MAX_SECONDS`` (like a long-poll); the page reconnects.
 * ``GET /dashboard/effects`` (read role): the effect library (``igbt_core.discovery.effects``) with the targets
   each effect applies to in the study's current model, for the page's "add an effect" form.
@@ -37,7 +39,7 @@ from sqlalchemy import func, select
 from ..db import read_session
 from ..deps import ReadAuth, SettingsDep
 from ..errors import NotFoundError, UnavailableError
-from ..models import Estimate, Job, ModelVersion, Study
+from ..models import DesignRow, Estimate, Job, ModelVersion, Study
 
 __all__ = ["router", "plotly_js_path", "CSP"]
 
@@ -127,8 +129,8 @@ def plotly_js(request: Request) -> Response:
 
 # ------------------------------------------------------------------------------------------ events
 def study_state(request: Request, study_id: str) -> dict[str, Any]:
-    """What the page follows: the data revision, the model version and the newest estimate and job
-    (a few small columns, no estimate body)."""
+    """What the page follows: the data revision, the model version, the newest estimate and job and
+    a summary of the designs (a few small columns, no estimate or design body)."""
     with read_session(request.app.state.read_sessions) as session:
         study = session.get(Study, study_id)
         assert study is not None
@@ -146,7 +148,19 @@ def study_state(request: Request, study_id: str) -> dict[str, Any]:
                 "estimate_revision": est.revision if est else None, "estimate_status": est.status if est else None,
                 "estimate_created_at": est.created_at.isoformat() if est and est.created_at else None,
                 "job_status": job, "diagnose_job": f"{diagnose.pk}:{diagnose.status}" if diagnose else None,
-                "model_versions": int(versions or 0)}
+                "model_versions": int(versions or 0), "design": _design_state(session, study_id)}
+
+
+def _design_state(session: Any, study_id: str) -> str | None:
+    """``"<newest pk>:<its status>:<count>:<finished>:<applied>"`` of the study's designs (``None``:
+    none yet)."""
+    count, finished, applied, newest = session.execute(
+        select(func.count(), func.count(DesignRow.finished_at), func.count(DesignRow.applied_to),
+               func.max(DesignRow.pk)).where(DesignRow.study_id == study_id)).one()
+    if not count:
+        return None
+    status = session.execute(select(DesignRow.status).where(DesignRow.pk == newest)).scalar()
+    return f"{newest}:{status}:{count}:{finished}:{applied}"
 
 
 @router.get("/dashboard/events")

@@ -1,5 +1,6 @@
 """The dashboard's routes in-process (no browser): the page and its files, Plotly from the installed
-package, the events stream and the effect library — key-scoped like the rest of the API."""
+package, the events stream (with its summary of the designs) and the effect library — key-scoped
+like the rest of the API."""
 
 from __future__ import annotations
 
@@ -15,8 +16,9 @@ import pytest
 warnings.filterwarnings("ignore", message="Using `httpx` with `starlette.testclient`")
 from fastapi.testclient import TestClient  # noqa: E402
 
-from service import Settings, create_app, create_key, create_study  # noqa: E402
+from service import Settings, create_app, create_key, create_study, designs, store  # noqa: E402
 from service.dashboard import CSP, FILES, plotly_js_path  # noqa: E402
+from service.db import write_session  # noqa: E402
 
 EXPERIMENT = {"id": "AV1", "initial_state": {"c_S": 27.0, "c_X": 3.0, "c_P": 0.0, "V": 1.0},
               "constants": {"c_S_in": 200.0}, "t_end": 48.0}
@@ -69,7 +71,8 @@ def test_page_is_served_at_root_without_a_key_with_a_strict_csp(app: App) -> Non
 
 
 def test_static_files_are_a_fixed_list(app: App) -> None:
-    assert {"style.css", "js/app.js", "js/api.js", "js/live.js", "js/plots.js", "js/util.js"} <= set(FILES)
+    assert {"style.css", "js/app.js", "js/api.js", "js/live.js", "js/plots.js", "js/util.js", "js/design.js",
+            "js/design_plots.js"} <= set(FILES)
     r = app.client.get("/dashboard/static/js/app.js")
     assert r.status_code == 200 and r.headers["content-type"].startswith("text/javascript")
     assert app.client.get("/dashboard/static/style.css").headers["content-type"].startswith("text/css")
@@ -108,7 +111,7 @@ def test_events_follow_the_keys_own_study_only(app: App) -> None:
     (first,) = _events(app, app.keys["read"])[:1]
     assert first == {"revision": 0, "model_version": 1, "estimate_revision": None, "estimate_status": None,
                      "estimate_created_at": None, "job_status": None, "diagnose_job": None,
-                     "model_versions": 1}
+                     "model_versions": 1, "design": None}
     # data posted to ANOTHER study changes nothing in this study's stream
     other = app.h(app.other_key)
     assert app.client.post("/experiments", json=EXPERIMENT, headers=other).status_code == 201
@@ -140,3 +143,26 @@ def test_effect_library_lists_applicable_targets(app: App) -> None:
     assert body["model_version"] == 1 and body["count"] == len(effects)
     assert "r_X" in effects["haldane"]["targets"] and "c_S" not in effects["haldane"]["targets"]
     assert all({"title", "description", "equation", "kind", "nested"} <= set(e) for e in effects.values())
+
+
+def test_events_summarise_the_designs(app: App) -> None:
+    """``design`` = newest id : its status : count : finished : applied, so the page re-reads
+    ``GET /design`` when one is proposed, finishes or is applied (rows written as the route and the
+    worker write them: the numerics are not what this test is about)."""
+    sessions = app.client.app.state.write_sessions  # type: ignore[attr-defined]
+    with write_session(sessions) as s:
+        study = store.lock_study(s, app.study)
+        first = designs.add_design(s, app.study, study.model_version, study.revision, {"objective": "precision"}, 1)
+        pk = first.pk
+    assert _events(app, app.keys["read"])[0]["design"] == f"{pk}:queued:1:0:0"
+    assert _events(app, app.other_key)[0]["design"] is None  # another study's designs are not this one's
+    with write_session(sessions) as s:
+        designs.store_result(s, pk, "done", {"design": {}}, None, 0.1, None)
+    assert _events(app, app.keys["read"])[0]["design"] == f"{pk}:done:1:1:0"
+    with write_session(sessions) as s:
+        row = designs.get_design(s, app.study, pk)
+        assert row is not None
+        row.applied_to = "design_1"
+        second = designs.add_design(s, app.study, row.model_version, row.revision, {"objective": "precision"}, 2)
+        pk2 = second.pk
+    assert _events(app, app.keys["read"])[0]["design"] == f"{pk2}:queued:2:1:1"

@@ -1,9 +1,10 @@
-// The igbt dashboard: the fit, the residuals and failures, the estimate, and the model's improvement,
-// live from the key-scoped API.
+// The igbt dashboard: the fit, the residuals and failures, the estimate, the model's improvement and
+// the next experiment, live from the key-scoped API.
 import { ApiError, api, auth, describe } from './api.js';
+import { DesignPanel } from './design.js';
 import { Follower } from './live.js';
 import { draw, errorsFigure, fitFigure, inputFigure, paramsFigure, residFigure } from './plots.js';
-import { colorOf, el, fmt, fmtRange, interp, sigmaOf, steps } from './util.js';
+import { colorOf, el, fmt, fmtRange, interp, sigmaOf, single, steps } from './util.js';
 
 const $ = (id) => document.getElementById(id);
 const sleep = (ms) => new Promise((resolve) => setTimeout(resolve, ms));
@@ -67,6 +68,17 @@ function handleError(e, where) {
   if (e instanceof ApiError && e.status === 401) { needKey(describe(e)); return; }
   showBanner(`${where}: ${describe(e)}`);
 }
+
+const designs = new DesignPanel({
+  canWrite,
+  onError: handleError,
+  showBanner,
+  candidates: () => (S.diagnostics.state === 'ok' && S.diagnostics.body && Array.isArray(S.diagnostics.body.candidates)
+    ? S.diagnostics.body.candidates : []),
+  parameters: () => (S.estimate && S.estimate.parameters) || {},
+  units: () => Object.fromEntries(((S.model && S.model.spec && S.model.spec.parameters) || [])
+    .map((p) => [p.name, p.unit || ''])),
+});
 
 // ------------------------------------------------------------------------------------------- key
 function showKeyPanel(message) {
@@ -161,18 +173,6 @@ async function loadEstimate() {
   if (body && body.trajectories && Object.keys(body.trajectories).length) S.estimate = body;
 }
 
-const single = (fn) => {
-  let busy = false;
-  let again = false;
-  return async function run() {
-    if (busy) { again = true; return; }
-    busy = true;
-    try {
-      do { again = false; await fn(); } while (again);
-    } finally { busy = false; }
-  };
-};
-
 const loadVersions = single(async () => {
   try {
     const r = await api('/model/versions');
@@ -194,6 +194,7 @@ const loadDiagnostics = single(async () => {
     }
     renderResiduals();
     renderCandidates();
+    designs.renderForm(); // the diagnosis's candidates are the rivals a design can tell apart
     if (S.diagnostics.state !== 'pending' || !S.opened) return;
   }
 });
@@ -272,6 +273,7 @@ function onState(st) {
     parts.push('estimate');
   }
   renderHeader();
+  designs.onState(st, prev);
   if (parts.length) schedule(parts);
   else if (prev && st.diagnose_job !== prev.diagnose_job) loadDiagnostics(); // a diagnosis finished (or started)
   maybeDiagnose();
@@ -566,6 +568,7 @@ function renderRole() {
     .forEach((b) => { b.disabled = !canWrite() || S.busyEffect; });
   $('effect-add').disabled = !canWrite() || S.busyEffect || !$('target-select').value;
   $('effect-add').title = canWrite() ? '' : 'needs a key with the write role';
+  designs.render();
 }
 
 const TOP_CANDIDATES = 5;
@@ -764,6 +767,7 @@ function boot() {
   $('effect-form').addEventListener('submit', onEffectSubmit);
   $('effect-select').addEventListener('change', fillTargets);
   $('target-select').addEventListener('change', renderRole);
+  designs.bind();
   if (!window.Plotly) showBanner('The plotting library did not load (GET /dashboard/vendor/plotly.min.js): tables only.');
   openStudy();
 }

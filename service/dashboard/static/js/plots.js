@@ -16,10 +16,10 @@ window.addEventListener('resize', () => {
   }, 150);
 });
 const FONT = { family: 'system-ui, -apple-system, "Segoe UI", Roboto, "DejaVu Sans", sans-serif', size: 12, color: '#1b1f24' };
-const AXIS = { gridcolor: '#eceff2', zerolinecolor: '#d0d7de', linecolor: '#d0d7de', automargin: true };
+export const AXIS = { gridcolor: '#eceff2', zerolinecolor: '#d0d7de', linecolor: '#d0d7de', automargin: true };
 const FUTURE = 'rgba(110, 119, 129, 0.13)';
 
-function base(title, height = 280) {
+export function base(title, height = 280) {
   return {
     title: { text: title, x: 0.02, xanchor: 'left', font: { size: 13 } }, height, font: FONT,
     margin: { l: 56, r: 14, t: 36, b: 42 }, paper_bgcolor: '#fff', plot_bgcolor: '#fff', showlegend: false,

@@ -1,4 +1,5 @@
-// Small helpers: number formatting, DOM building, the noise model, interpolation, input steps.
+// Small helpers: number formatting, DOM building, the noise model, interpolation, input steps,
+// one-at-a-time async runs.
 
 /** A number with `p` significant digits ("—" for null / non-finite). */
 export function fmt(x, p = 3) {
@@ -88,4 +89,17 @@ export function colorOf(names, name) {
 export function rgba(hex, alpha) {
   const n = parseInt(hex.slice(1), 16);
   return `rgba(${(n >> 16) & 255}, ${(n >> 8) & 255}, ${n & 255}, ${alpha})`;
+}
+
+/** Wrap an async fn so that it runs once at a time; calls meanwhile coalesce into one more run. */
+export function single(fn) {
+  let busy = false;
+  let again = false;
+  return async function run() {
+    if (busy) { again = true; return; }
+    busy = true;
+    try {
+      do { again = false; await fn(); } while (again);
+    } finally { busy = false; }
+  };
 }
