@@ -88,7 +88,9 @@ def _propose(page: Any, objective: str, seed: int) -> tuple[int, dict[str, Any]]
     return int(response.json()["id"]), response.request.post_data_json
 
 
-def _wait_shown(page: Any, pk: int, timeout: float = 300_000) -> None:
+def _wait_shown(page: Any, pk: int, timeout: float = 420_000) -> None:
+    """Until the panel shows design ``pk`` done (the first one waits for the diagnosis the page asked
+    for: the worker runs diagnoses and designs in one lane)."""
     page.wait_for_function(
         """(pk) => { const c = document.getElementById('design-result');
                      return !c.hidden && c.dataset.designId === String(pk) && c.dataset.status === 'done'; }""",
@@ -300,4 +302,68 @@ def test_apply_creates_the_experiment(writer_page: tuple[Any, PageLog], stack: S
     page.wait_for_timeout(1500)
     assert page.evaluate("() => document.documentElement.scrollWidth") <= 420
     page.set_viewport_size({"width": 1400, "height": 1000})
+    assert not log.unexpected_errors(409), log.errors
+
+
+def _u(inputs: dict[str, Any], t: float) -> float:
+    return sum(v for a, b, v in inputs.get("u_S", []) if a < t < b)
+
+
+def test_redesign_replaces_only_the_future_of_the_running_experiment(writer_page: tuple[Any, PageLog],
+                                                                     stack: Stack) -> None:
+    """AV2 is measured up to 60 h of its 96: the form offers its rest; applying replaces only the
+    inputs after its latest measurement."""
+    page, log = writer_page
+    av2 = _api(stack, "/experiments/AV2")
+    assert av2["t_latest"] < av2["t_end"]
+    page.select_option("#design-form-experiment", "AV2")
+    pk, sent = _propose(page, "precision", seed=7)
+    assert sent["experiment_id"] == "AV2"
+    _wait_shown(page, pk)
+    got = _api(stack, f"/design/{pk}")
+    assert got["request"]["experiment_id"] == "AV2"
+    assert page.text_content("#design-apply") == "Apply: replace the future inputs of AV2"
+    page.click("#design-apply")
+    page.wait_for_selector("#design-applied")
+    assert page.text_content("#design-applied") == "Applied: the future inputs of experiment AV2 were replaced."
+    after = _api(stack, "/experiments/AV2")
+    designed = got["result"]["design"]["inputs"]
+    t_lock = av2["t_latest"]
+    for i in range(40):
+        t = t_lock * (i + 0.5) / 40  # the past: as it was run
+        assert _u(after["inputs"], t) == pytest.approx(_u(av2["inputs"], t)), t
+        t = t_lock + (after["t_end"] - t_lock) * (i + 0.5) / 40  # the future: as designed
+        assert _u(after["inputs"], t) == pytest.approx(_u(designed, t)), t
+    # the fit section draws AV2's new future feed (the page follows the data revision)
+    page.wait_for_function(
+        """([t, v]) => { const d = document.getElementById('input-AV2');
+                         const u = d && d.data && d.data.find((x) => x.meta && x.meta.kind === 'input');
+                         if (!u) return false;
+                         let y = null;
+                         u.x.forEach((x, i) => { if (x <= t) y = u.y[i]; });
+                         return y !== null && Math.abs(y - v) <= 1e-12 + 1e-9 * Math.abs(v); }""",
+        arg=[t_lock + 1.0, _u(designed, t_lock + 1.0)], timeout=30_000)
+    assert not log.unexpected_errors(409), log.errors
+
+
+def test_a_failed_design_shows_the_field(writer_page: tuple[Any, PageLog], stack: Stack) -> None:
+    """What only the numerics find (no candidate keeps c_X within its bound) is the design's failed
+    status with the field, in the status line and when it is chosen from the list."""
+    page, log = writer_page
+    body = {"objective": "precision", "initial_state": {"c_X": [3.0, 3.0]},
+            "constraints": {"bounds": {"c_X": [0.0, 3.05]}}, "samples": 4, "pieces": 2, "budget": 40, "seed": 1}
+    r = httpx.post(stack.url + "/design", json=body, headers={"Authorization": f"Bearer {stack.write_key}"})
+    assert r.status_code == 202, r.text
+    pk = r.json()["id"]
+    page.wait_for_function(f"() => document.getElementById('design-status').textContent"
+                           f".includes('Design #{pk} failed')", timeout=120_000)
+    got = _api(stack, f"/design/{pk}")
+    assert got["status"] == "failed" and got["error"]["field"] == "constraints"
+    assert f"(field: {got['error']['field']})" in page.text_content("#design-status")
+    assert page.get_attribute("#design-status", "data-state") == "failed"
+    _show(page, pk)
+    assert page.text_content("#design-text") == f"No design: {got['error']['message']} (field: constraints)"
+    assert page.is_hidden("#design-setup") and page.locator("#design-apply").count() == 0
+    row = page.locator(f"#design-list-table tr[data-design-id='{pk}']")
+    assert row.get_attribute("data-status") == "failed"
     assert not log.unexpected_errors(409), log.errors

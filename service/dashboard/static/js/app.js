@@ -76,6 +76,7 @@ const designs = new DesignPanel({
   candidates: () => (S.diagnostics.state === 'ok' && S.diagnostics.body && Array.isArray(S.diagnostics.body.candidates)
     ? S.diagnostics.body.candidates : []),
   parameters: () => (S.estimate && S.estimate.parameters) || {},
+  experiments: () => S.experiments,
   units: () => Object.fromEntries(((S.model && S.model.spec && S.model.spec.parameters) || [])
     .map((p) => [p.name, p.unit || ''])),
 });
@@ -240,6 +241,7 @@ async function runQueue() {
       renderHeader();
       renderFit();
       renderResiduals();
+      if (d.data) designs.renderForm();
       if (d.estimate || d.model) renderEstimate();
     }
   } finally { running = false; }

@@ -14,7 +14,8 @@ const pct = (r) => (typeof r === 'number' && Number.isFinite(r) ? `${fmt(100 * r
 const when = (iso) => (iso ? new Date(iso).toLocaleString() : '');
 
 export class DesignPanel {
-  /** ctx: canWrite(), onError(err, where), showBanner(text), candidates(), parameters(), units(). */
+  /** ctx: canWrite(), onError(err, where), showBanner(text), candidates(), parameters(), units(),
+   * experiments() (GET /experiments → data). */
   constructor(ctx) {
     this.ctx = ctx;
     this.rows = [];             // GET /design → data, oldest first
@@ -360,7 +361,21 @@ export class DesignPanel {
     $('design-propose').disabled = this.busy;
     const apply = $('design-apply');
     if (apply) apply.disabled = this.busy;
+    this.renderTargets();
     this.renderRivals();
+  }
+
+  /** A new experiment, or a running one (measured, not yet at its end) whose future inputs to redesign. */
+  renderTargets() {
+    const sel = $('design-form-experiment');
+    const running = this.ctx.experiments().filter((x) => typeof x.t_latest === 'number' && x.t_latest < x.t_end);
+    const sig = running.map((x) => `${x.id}@${x.t_latest}`).join('|');
+    if (sel.dataset.sig === sig) return;
+    sel.dataset.sig = sig;
+    const current = sel.value;
+    sel.replaceChildren(el('option', { value: '' }, 'a new experiment'), ...running.map((x) => el('option', { value: x.id },
+      `the rest of ${x.id} (its inputs after ${fmt(x.t_latest)} h, to ${fmt(x.t_end)} h)`)));
+    if (running.some((x) => x.id === current)) sel.value = current;
   }
 
   renderRivals() {
@@ -392,6 +407,7 @@ export class DesignPanel {
   body() {
     const body = { objective: $('design-objective').value };
     if (body.objective === 'precision') body.criterion = $('design-criterion').value;
+    if ($('design-form-experiment').value) body.experiment_id = $('design-form-experiment').value;
     for (const [id, key] of [['design-form-samples', 'samples'], ['design-form-pieces', 'pieces'], ['design-form-budget', 'budget'],
                              ['design-form-seed', 'seed']]) {
       const v = $(id).value.trim();
