@@ -48,6 +48,7 @@ from .executor import ComputeContext, ComputeExecutor
 from .logs import configure_logging
 from .metrics import Metrics
 from .models import utcnow
+from .runner_up import link_runner_up_design
 from .settings import Settings
 
 __all__ = ["Worker", "run_worker"]
@@ -173,7 +174,7 @@ def execute_job(context: ComputeContext, job: jobs.ClaimedJob, plan: JobPlan, co
             return "lost"
         if plan.kind == jobs.DIAGNOSE:
             assert isinstance(job_in, DiagnoseInput)
-            body = designs.link_runner_up_design(session, plan.study_id, plan.model_version, plan.revision, body,
+            body = link_runner_up_design(session, plan.study_id, plan.model_version, plan.revision, body,
                                                  _design_seed(job_in.seed))
             store.put_diagnostics(session, plan.study_id, plan.model_version, plan.revision, "ok", body, None,
                                   job.pk)

@@ -14,10 +14,11 @@ from sqlalchemy import update
 
 from igbt_core.models import fedbatch
 from igbt_core.study.casestudy import case_study
-from service import Worker, designs, store
+from service import Worker, store
 from service.db import write_session
 from service.models import Job
 from service.routes.design import future_inputs
+from service.runner_up import link_runner_up_design
 
 SMALL = {"pieces": 2, "samples": 4, "budget": 30, "seed": 3}
 
@@ -230,7 +231,7 @@ def test_a_near_equivalent_runner_up_points_to_a_real_discrimination_design(env:
     assert listed["count"] == 1 and listed["data"][0]["request"]["rivals"] == link["rivals"]
     with write_session(env.app.state.write_sessions) as s:  # the same diagnosis again: the queued design is reused
         study = store.lock_study(s, env.study)
-        again = designs.link_runner_up_design(s, env.study, study.model_version, study.revision,
+        again = link_runner_up_design(s, env.study, study.model_version, study.revision,
                                               _near_equivalent_diagnosis(None), seed=1)
     assert again["runner_up"]["design"]["id"] == link["id"]
     assert env.client.get("/design", headers=env.h("read")).json()["count"] == 1
