@@ -1,4 +1,5 @@
-"""``igbt bench {simulate,service,improve,scaling,design}``: figures with a baseline measured in the same run."""
+"""``igbt bench {simulate,service,improve,scaling,design,calibration}``: figures with a baseline
+measured in the same run."""
 
 from __future__ import annotations
 
@@ -135,6 +136,28 @@ def _design(args: argparse.Namespace) -> tuple[dict[str, Any], Callable[[dict[st
     return bench_design(seed=args.seed), lambda d: json.dumps(d, indent=1, default=float)
 
 
+# ----------------------------------------------------------------------------- calibration
+def _human_calibration(d: dict[str, Any]) -> str:
+    lines = [f"false alarms on data from the model itself ({d['settings']['seeds_per_design']} seeds per design):"]
+    for x in d["designs"]:
+        lines.append(f"  {x['design']}")
+        for key, label in (("before", "linear"), ("ensemble", "ensemble"), ("after", "default")):
+            r = x[key]
+            lo, hi = r["ci95"]
+            lines.append(
+                f"    {label:<9} {r['false_alarms']:3d}/{r['n']:<3d} = {100 * r['rate']:5.1f} %"
+                f"  (95 % CI {100 * lo:.1f}–{100 * hi:.1f} %)"
+            )
+    lines.append(f"{d['seconds']:.0f} s on {d['workers']} workers")
+    return "\n".join(lines)
+
+
+def _calibration(args: argparse.Namespace) -> tuple[dict[str, Any], Callable[[dict[str, Any]], str]]:
+    from igbt_core.benchmarks.calibration import bench_calibration
+
+    return bench_calibration(seeds=args.seeds, first_seed=args.seed), _human_calibration
+
+
 #: benchmark name → runner returning (JSON result, human formatter); the order is the CLI's
 _BENCHMARKS: dict[str, Callable[[argparse.Namespace], tuple[dict[str, Any], Callable[[dict[str, Any]], str]]]] = {
     "simulate": _simulate,
@@ -142,6 +165,7 @@ _BENCHMARKS: dict[str, Callable[[argparse.Namespace], tuple[dict[str, Any], Call
     "improve": _improve,
     "scaling": _scaling,
     "design": _design,
+    "calibration": _calibration,
 }
 
 
@@ -158,6 +182,7 @@ def add_parser(sub: Any) -> argparse.ArgumentParser:
     p.add_argument("--samples", type=int, default=1000)
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seeds", type=int, default=30, help="(calibration) noise seeds per design")
     p.add_argument("--rtol", type=float, default=1e-6)
     p.add_argument("--atol", type=float, default=1e-8)
     p.add_argument("--json", action="store_true")
