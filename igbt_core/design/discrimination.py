@@ -13,13 +13,17 @@ candidates and the reported expected ΔBIC come from the rivals' *agreement gap*
 fitting the data so far.
 With several rivals the criterion is the smallest pairwise ``T`` (``aggregate="min"``: the design
 must separate every pair) or their sum (``"sum"``, the original multi-model form).
+
+``criterion="ensemble"`` (:meth:`DiscriminationObjective.with_ensemble`) searches instead on the
+agreement gap restricted to a few plausible parameter sets per rival (:mod:`~igbt_core.design.ensemble`);
+the report's ``separation_sigma`` stays the Buzzi-Ferraris one.
 """
 
 from __future__ import annotations
 
 import itertools
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -27,18 +31,28 @@ import numpy as np
 from igbt_core.design.agreement import agreement_gap
 from igbt_core.design.constraints import Constraints
 from igbt_core.design.criteria import expected_delta_phi, prior_information, separation
+from igbt_core.design.ensemble import (
+    EnsembleSettings,
+    MemberRows,
+    RivalEnsemble,
+    ensemble_scorer,
+    ensemble_value,
+    member_rows,
+    rival_ensemble,
+)
 from igbt_core.design.errors import NO_SAMPLES, NOT_FINITE, OK, DesignError
 from igbt_core.design.evaluate import (
     Evaluation,
     ModelRun,
     added_initial_states,
     feasibility,
+    noise_sd,
     point_rows,
     run_designs,
     simulation_times,
 )
 from igbt_core.design.result import BicOutlook, DiscriminationReport, PartMost, RivalPrediction
-from igbt_core.design.sampling import PairRows, candidate_grid, discrimination_scorer, exchange, greedy
+from igbt_core.design.sampling import CandidateGrid, PairRows, candidate_grid, discrimination_scorer, exchange, greedy
 from igbt_core.design.space import DesignPoint, DesignSpace
 from igbt_core.estimation.noise import NoiseModel
 from igbt_core.estimation.problem import Problem
@@ -90,14 +104,31 @@ def rival(label: str, problem: Problem, x_log10: np.ndarray) -> Rival:
 
 @dataclass(frozen=True)
 class DiscriminationObjective:
-    """Tell ``rivals`` (≥ 2) apart under measurement noise ``noise``."""
+    """Tell ``rivals`` (≥ 2) apart under measurement noise ``noise``; with ``ensemble`` (one per
+    rival, :meth:`with_ensemble`) the search criterion is the ensemble one (``criterion`` "ensemble")."""
 
     rivals: tuple[Rival, ...]
     noise: NoiseModel
     aggregate: str = "min"
+    ensemble: tuple[RivalEnsemble, ...] = ()
+    ensemble_linear: bool = True
 
     name = "discrimination"
-    criterion = "BF"
+
+    @property
+    def criterion(self) -> str:
+        return "ensemble" if self.ensemble else "BF"
+
+    def with_ensemble(
+        self, rng: np.random.Generator, settings: EnsembleSettings | None = None
+    ) -> DiscriminationObjective:
+        """The same rivals judged by the ensemble criterion: members built once per rival from its
+        problem (:func:`~igbt_core.design.ensemble.rival_ensemble`, ``rng`` for the random directions)."""
+        settings = settings or EnsembleSettings()
+        if not self.can_refit:
+            raise DesignError("the ensemble criterion needs every rival's problem", field="rivals")
+        members = tuple(rival_ensemble(r.problem, r.x_log10, rng, settings) for r in self.rivals)  # type: ignore[arg-type]
+        return replace(self, ensemble=members, ensemble_linear=settings.linear)
 
     def __post_init__(self) -> None:
         if len(self.rivals) < 2:
@@ -107,6 +138,8 @@ class DiscriminationObjective:
             raise DesignError("rival labels must be unique", field="rivals")
         if self.aggregate not in ("min", "sum"):
             raise DesignError("must be 'min' or 'sum'", field="aggregate")
+        if self.ensemble and [e.x.shape[1] for e in self.ensemble] != [len(r.x_log10) for r in self.rivals]:
+            raise DesignError("one ensemble per rival, with its parameters", field="ensemble")
 
     @property
     def models(self) -> tuple[ModelSpec, ...]:
@@ -126,6 +159,7 @@ class DiscriminationObjective:
         times: np.ndarray,
         template: Experiment,
         options: SimOptions | None = None,
+        sensitivities: bool = True,
     ) -> list[ModelRun]:
         return [
             run_designs(
@@ -133,7 +167,7 @@ class DiscriminationObjective:
                 r.x_log10[None, :],
                 experiments,
                 times,
-                sensitivities=True,
+                sensitivities=sensitivities,
                 added=added_initial_states(r.model, template),
                 options=options,
             )
@@ -153,7 +187,8 @@ class DiscriminationObjective:
     ) -> Evaluation:
         """Simulate every rival on S designs, check them and choose the sampling times."""
         times = simulation_times(space)
-        runs = self._runs(experiments, times, space.template, options)
+        linear = not self.ensemble or self.ensemble_linear
+        runs = self._runs(experiments, times, space.template, options, sensitivities=linear)
         status, viol = feasibility(runs, constraints, totals)
         active = status == OK
         S = len(experiments)
@@ -167,6 +202,38 @@ class DiscriminationObjective:
             space.sampling.count,
             space.sampling.min_spacing,
         )
+        if self.ensemble:
+            members = self._member_runs(experiments, times, space.template, options)
+            state, scores, update = ensemble_scorer(self._member_blocks(runs, members, grid.rows), self.aggregate)
+        else:
+            state, scores, update = self._bf_scorer(runs, grid, names)
+        chosen, state, _, complete = greedy(grid, state, scores, update, active)
+        if polish and S == 1 and active[0]:
+            chosen, state, _ = exchange(grid, state, scores, update, chosen, max_passes=polish)
+        status[active & ~complete] = NO_SAMPLES
+        if self.ensemble:
+            value = np.where(status == OK, ensemble_value(state, self.aggregate), np.nan)
+        else:
+            value = self._bf_values(runs, grid, chosen, status == OK, names)
+        status[(status == OK) & ~np.isfinite(value)] = NOT_FINITE
+        samples = tuple(grid.samples(chosen[s], names) for s in range(S))
+        return Evaluation(value, np.where(status == OK, value, np.nan), status, viol, samples)
+
+    def _bf_values(
+        self, runs: list[ModelRun], grid: CandidateGrid, chosen: np.ndarray, ok: np.ndarray, names: Sequence[str]
+    ) -> np.ndarray:
+        """The exact T (S,) on the chosen rows of the designs with ``ok`` (NaN elsewhere)."""
+        value = np.full(ok.size, np.nan)
+        for s in np.flatnonzero(ok):
+            js = chosen[s][chosen[s] >= 0]
+            ti = np.repeat(grid.t_index[js], grid.out_index.shape[1])
+            oi = grid.out_index[js].ravel()
+            value[s] = self._value(
+                [run.y[0, s, ti, oi] for run in runs], [run.G[0, s, ti, oi] for run in runs], oi, names
+            )
+        return value
+
+    def _bf_scorer(self, runs: list[ModelRun], grid: CandidateGrid, names: Sequence[str]):  # type: ignore[no-untyped-def]
         pair_rows = [
             self._pair_rows(
                 grid.rows(runs[i].y)[0],
@@ -180,22 +247,64 @@ class DiscriminationObjective:
             )
             for i, j in self.pairs
         ]
-        state, scores, update = discrimination_scorer(pair_rows, self.aggregate)
-        chosen, state, _, complete = greedy(grid, state, scores, update, active)
-        if polish and S == 1 and active[0]:
-            chosen, state, _ = exchange(grid, state, scores, update, chosen, max_passes=polish)
-        status[active & ~complete] = NO_SAMPLES
-        value = np.full(S, np.nan)
-        for s in np.flatnonzero(status == OK):
-            js = chosen[s][chosen[s] >= 0]
-            ti = np.repeat(grid.t_index[js], grid.out_index.shape[1])
-            oi = grid.out_index[js].ravel()
-            value[s] = self._value(
-                [run.y[0, s, ti, oi] for run in runs], [run.G[0, s, ti, oi] for run in runs], oi, names
+        return discrimination_scorer(pair_rows, self.aggregate)
+
+    # ------------------------------------------------------------------ the ensemble criterion
+    def _member_runs(
+        self, experiments: Sequence[Experiment], times: np.ndarray, template: Experiment, options: SimOptions | None
+    ) -> list[tuple[np.ndarray, np.ndarray] | None]:
+        """Outputs (K − 1, S, T, ny) and ok (K − 1, S) of every rival's members beyond the estimate."""
+        out: list[tuple[np.ndarray, np.ndarray] | None] = []
+        for r, ens in zip(self.rivals, self.ensemble, strict=True):
+            if ens.size < 2:
+                out.append(None)
+                continue
+            run = run_designs(
+                r.model, ens.x[1:], experiments, times, sensitivities=False,
+                added=added_initial_states(r.model, template), options=options,
             )
-        status[(status == OK) & ~np.isfinite(value)] = NOT_FINITE
-        samples = tuple(grid.samples(chosen[s], names) for s in range(S))
-        return Evaluation(value, np.where(status == OK, value, np.nan), status, viol, samples)
+            out.append((run.y, run.ok))
+        return out
+
+    def _member_blocks(
+        self,
+        runs: list[ModelRun],
+        members: list[tuple[np.ndarray, np.ndarray] | None],
+        select: Callable[[np.ndarray], np.ndarray],
+    ) -> list[MemberRows]:
+        """MemberRows of every rival pair; ``select`` maps (K, S, T, ny, …) to the rows (K, S, J, r, …)."""
+        ys, oks = [], []
+        for run, extra in zip(runs, members, strict=True):
+            y, ok = run.y[:1], run.ok[:1]
+            if extra is not None:
+                y, ok = np.concatenate([y, extra[0]]), np.concatenate([ok, extra[1]])
+            ys.append(select(y))
+            oks.append(ok)
+        names = runs[0].output_names
+        blocks = []
+        for i, j in self.pairs:
+            sd = select(noise_sd(self.noise, 0.5 * (runs[i].y[:1] + runs[j].y[:1]), names))[0]
+            U = None
+            if self.ensemble_linear:
+                U = np.concatenate(
+                    [select(runs[i].G)[0] @ self.rivals[i].factor, select(runs[j].G)[0] @ self.rivals[j].factor],
+                    axis=-1,
+                )
+            blocks.append(member_rows(ys[i], ys[j], oks[i], oks[j], self.ensemble[i], self.ensemble[j], sd, U))
+        return blocks
+
+    def _ensemble_point_value(self, point: DesignPoint) -> float:
+        e = point.experiment
+        times = np.union1d(point.sample_times(), [e.t_end])
+        runs = self._runs([e], times, e, sensitivities=self.ensemble_linear)
+        if not all(run.ok.all() for run in runs):
+            return math.nan
+        ti, oi = point_rows(point, times, runs[0].output_names)
+        members = self._member_runs([e], times, e, None)
+        blocks = self._member_blocks(runs, members, lambda a: a[:, :, ti, oi][:, :, None])
+        state, _, update = ensemble_scorer(blocks, self.aggregate)
+        state = update(state, np.array([0]), np.array([0]), 1.0)
+        return float(ensemble_value(state, self.aggregate)[0])
 
     def _pair_rows(
         self,
@@ -249,7 +358,10 @@ class DiscriminationObjective:
         return [run.y[0, 0, ti, oi] for run in runs], [run.G[0, 0, ti, oi] for run in runs], oi, runs[0].output_names
 
     def evaluate_point(self, point: DesignPoint) -> float:
-        """The criterion T for a design with fixed sampling times (NaN if a rival cannot be simulated)."""
+        """The criterion (T, or the ensemble one) for a design with fixed sampling times (NaN if a
+        rival cannot be simulated)."""
+        if self.ensemble:
+            return self._ensemble_point_value(point)
         rows = self._point_rows(point)
         if rows is None:
             return math.nan
