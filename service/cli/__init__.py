@@ -7,9 +7,11 @@ import sys
 from collections.abc import Sequence
 
 from service import design_cli
+from service import loop as loop_cli
 from service.cli._common import Command
 from service.cli.analysis import DIAGNOSE, IDENTIFIABILITY
 from service.cli.bench import COMMAND as BENCH
+from service.cli.model import COMMAND as MODEL
 from service.cli.server import ADMIN, DEMO, REPLAY, SERVE, WORKER
 from service.cli.study import CASESTUDY, FIT, REPRODUCE
 
@@ -30,6 +32,8 @@ COMMANDS: tuple[Command, ...] = (
     REPLAY,
     DEMO,
     Command("design", design_cli.add_parser, design_cli.run),
+    Command("loop", loop_cli.add_parser, loop_cli.run),
+    MODEL,
 )
 
 
