@@ -3,11 +3,16 @@
 User text is never passed to ``eval``, ``sympify`` or ``parse_expr``. The parser accepts numbers,
 names, ``+ - * / **``, unary minus/plus, parentheses and calls of a few whitelisted functions, and
 rejects everything else with an :class:`ExpressionError` that names the offending token.
+
+The language has no named constants: a name means only what the caller's ``symbols`` say, so
+``E``, ``I``, ``S``, ``N``, ``pi`` are ordinary names (sympy's constants E, I, pi are never looked up
+by name). Results that would be complex (``sqrt(-1)``, ``log(-2)``) are rejected.
 """
 
 from __future__ import annotations
 
 import ast
+import keyword
 from collections.abc import Callable, Mapping
 from fractions import Fraction
 
@@ -15,7 +20,7 @@ import sympy as sp
 
 from igbt_core.errors import ExpressionError
 
-__all__ = ["ExpressionError", "parse_expression", "ALLOWED_FUNCTIONS", "LIMITS"]
+__all__ = ["ExpressionError", "parse_expression", "language_name_fault", "ALLOWED_FUNCTIONS", "LIMITS"]
 
 #: Size limits for one expression string.
 LIMITS = {"max_chars": 2000, "max_nodes": 500, "max_depth": 40, "max_abs_exponent": 16}
@@ -39,6 +44,19 @@ ALLOWED_FUNCTIONS: Mapping[str, tuple[Callable[..., sp.Expr], int | None]] = {
     "min": (_min, None),
     "max": (_max, None),
 }
+
+
+def language_name_fault(name: str) -> str | None:
+    """Why the expression language cannot use ``name`` as a name (``None``: it can).
+
+    Two rules: a function of the language (``exp``, ``log``, …) and a Python keyword (``lambda``,
+    ``in``, ``None``, …: the syntax is Python's, which cannot parse a keyword as a name).
+    """
+    if name in ALLOWED_FUNCTIONS:
+        return f"{name!r} is a function of the expression language ({', '.join(ALLOWED_FUNCTIONS)})"
+    if keyword.iskeyword(name):
+        return f"{name!r} is a Python keyword, which the expression syntax cannot use as a name"
+    return None
 
 
 def parse_expression(text: str, symbols: Mapping[str, sp.Symbol], *, field: str = "") -> sp.Expr:
@@ -108,7 +126,7 @@ class _Translator:
         left = self.visit(node.left, depth + 1)
         op = node.op
         if isinstance(op, ast.Pow):
-            return self._power(left, node.right, depth)
+            return self._real(self._power(left, node.right, depth), node)
         right = self.visit(node.right, depth + 1)
         if isinstance(op, ast.Add):
             return left + right
@@ -145,7 +163,13 @@ class _Translator:
             raise self.fail("needs at least two arguments", name)
         if arity is not None and len(args) != arity:
             raise self.fail(f"takes {arity} argument(s)", name)
-        return func(*args)
+        return self._real(func(*args), node)
+
+    def _real(self, value: sp.Expr, node: ast.AST) -> sp.Expr:
+        """``value`` unless sympy made it complex (``sqrt(-1)`` is ``I``, ``log(-1)`` is ``I*pi``)."""
+        if value.has(sp.I):
+            raise self.fail("complex value (a root or log of a negative number)", _token(node))
+        return value
 
 
 def _token(node: ast.AST) -> str:

@@ -19,14 +19,37 @@ from typing import Any
 import sympy as sp
 
 from igbt_core.errors import ExpressionError, SpecError
-from igbt_core.models.expr import parse_expression
+from igbt_core.models.expr import language_name_fault, parse_expression
 from igbt_core.models.symbolic import SymbolicSystem
 
-__all__ = ["ModelSpec", "Parameter", "State", "SpecError", "SPEC_LIMITS"]
+__all__ = [
+    "NAME_PATTERN", "SCALES", "SPEC_LIMITS", "TIME", "ModelSpec", "Parameter", "SpecError", "State", "name_fault",
+]
 
 SPEC_LIMITS = {"max_states": 30, "max_parameters": 60, "max_rates": 60, "max_inputs": 10, "max_json_bytes": 200_000}
-_NAME = re.compile(r"^[A-Za-z][A-Za-z0-9_]{0,39}$")
-_RESERVED = {"t", "exp", "log", "sqrt", "tanh", "abs", "min", "max", "pi", "E", "I", "S", "N", "O", "Q"}
+#: what every name of a model (state, parameter, input, constant, rate, output) must match
+NAME_PATTERN = r"^[A-Za-z][A-Za-z0-9_]{0,39}$"
+_NAME = re.compile(NAME_PATTERN)
+#: the parameter scales the estimation supports (sampling and optimisation in log10 of the value)
+SCALES = ("log10",)
+#: the name of the time variable (the models are autonomous: expressions cannot use it)
+TIME = "t"
+
+
+def name_fault(name: object) -> str | None:
+    """Which rule refuses ``name`` as the name of a model quantity (``None``: it is a legal name).
+
+    Three rules: the pattern :data:`NAME_PATTERN`; not the time variable ``t``; not what the
+    expression language uses itself (its functions, Python keywords). Everything else is legal,
+    ``S``, ``N``, ``I``, ``E``, ``Q``, ``O`` and ``pi`` included.
+    """
+    if not isinstance(name, str):
+        return f"names must be strings, not {type(name).__name__}"
+    if not _NAME.match(name):
+        return "names must match " + NAME_PATTERN + " (a letter, then up to 39 letters, digits or underscores)"
+    if name == TIME:
+        return f"{TIME!r} is the time variable"
+    return language_name_fault(name)
 
 
 @dataclass(frozen=True)
@@ -96,8 +119,9 @@ class ModelSpec:
             if group in limits and len(names) > limits[group]:
                 raise SpecError(f"more than {limits[group]} entries", field=group)
             for name in names:
-                if not isinstance(name, str) or not _NAME.match(name) or name in _RESERVED:
-                    raise SpecError("invalid or reserved name", field=f"{group}.{name}", token=str(name))
+                fault = name_fault(name)
+                if fault is not None:
+                    raise SpecError(fault, field=f"{group}.{name}", token=str(name))
                 # outputs may share a name with nothing else; rates/params/states must be unique
                 if name in seen and not (group == "outputs" and seen[name] == "rates"):
                     raise SpecError(f"name already used in {seen[name]}", field=f"{group}.{name}", token=name)
@@ -117,16 +141,17 @@ class ModelSpec:
             where = f"parameters.{p.name}"
             for attr in ("lower", "upper"):
                 v = getattr(p, attr)
-                if not isinstance(v, int | float) or isinstance(v, bool) or not math.isfinite(v) or v <= 0:
+                if not _finite(v) or v <= 0:
                     raise SpecError(f"{attr} must be a finite positive number", field=f"{where}.{attr}")
             if p.upper <= p.lower:
                 raise SpecError("upper must exceed lower", field=f"{where}.upper")
-            if p.scale != "log10":
-                raise SpecError("only scale 'log10' is supported", field=f"{where}.scale", token=p.scale)
-            if p.nominal is not None and not (p.lower <= p.nominal <= p.upper):
-                raise SpecError("nominal must lie within the bounds", field=f"{where}.nominal")
+            if p.scale not in SCALES:
+                raise SpecError(f"scale must be one of {', '.join(map(repr, SCALES))}", field=f"{where}.scale",
+                                token=str(p.scale))
+            if p.nominal is not None and (not _finite(p.nominal) or not (p.lower <= p.nominal <= p.upper)):
+                raise SpecError("nominal must be a number within [lower, upper]", field=f"{where}.nominal")
         for c, v in self.constants.items():
-            if not isinstance(v, int | float) or isinstance(v, bool) or not math.isfinite(v):
+            if not _finite(v):
                 raise SpecError("must be a finite number", field=f"constants.{c}")
 
     # ------------------------------------------------------------------ parsing
@@ -247,94 +272,34 @@ class ModelSpec:
 
     @classmethod
     def from_json(cls, data: Mapping[str, Any] | str) -> ModelSpec:
-        """Build and validate a spec from a JSON object (or string); errors name the field."""
+        """Build and validate a spec from a JSON object (or string); errors name the field.
+
+        Keys that begin with ``_`` are comments and ignored: in the object, in state and parameter
+        objects and in the ``constants``/``rates``/``derivatives``/``outputs`` maps (no name starts
+        with ``_``). The format: :func:`igbt_core.models.schema.model_json_schema`, docs/models.md.
+        """
         if isinstance(data, str):
             if len(data.encode()) > SPEC_LIMITS["max_json_bytes"]:
                 raise SpecError(f"spec larger than {SPEC_LIMITS['max_json_bytes']} bytes", field="spec")
             try:
                 data = json.loads(data)
             except json.JSONDecodeError as exc:
-                raise SpecError(f"invalid JSON: {exc.msg}", field="spec") from None
+                raise SpecError(f"invalid JSON at line {exc.lineno}, column {exc.colno}: {exc.msg}",
+                                field="spec") from None
         if not isinstance(data, Mapping):
             raise SpecError("must be a JSON object", field="spec")
-        allowed = {
-            "name",
-            "description",
-            "states",
-            "inputs",
-            "constants",
-            "parameters",
-            "rates",
-            "derivatives",
-            "outputs",
-            "effects",
-        }
-        extra = set(data) - allowed
-        if extra:
-            raise SpecError("unknown field", field=sorted(extra)[0])
-        for req in ("name", "states", "parameters", "derivatives", "outputs"):
-            if req not in data:
-                raise SpecError("required", field=req)
-
-        def _list(key: str) -> list[Any]:
-            v = data.get(key, [])
-            if not isinstance(v, list):
-                raise SpecError("must be a list", field=key)
-            return v
-
-        def _map(key: str) -> Mapping[str, Any]:
-            v = data.get(key, {})
-            if not isinstance(v, Mapping):
-                raise SpecError("must be an object", field=key)
-            for k, val in v.items():
-                if key in ("rates", "derivatives", "outputs") and not isinstance(val, str):
-                    raise SpecError("must be an expression string", field=f"{key}.{k}")
-            return v
-
-        states = []
-        for i, s in enumerate(_list("states")):
-            if isinstance(s, str):
-                s = {"name": s}
-            if not isinstance(s, Mapping) or "name" not in s:
-                raise SpecError("must be a name or an object with 'name'", field=f"states[{i}]")
-            states.append(
-                State(
-                    name=s["name"],
-                    unit=str(s.get("unit", "")),
-                    nonnegative=bool(s.get("nonnegative", True)),
-                    description=str(s.get("description", "")),
-                )
-            )
-        params = []
-        for i, p in enumerate(_list("parameters")):
-            if not isinstance(p, Mapping) or "name" not in p:
-                raise SpecError("must be an object with 'name'", field=f"parameters[{i}]")
-            for req in ("lower", "upper"):
-                if req not in p:
-                    raise SpecError("required", field=f"parameters.{p['name']}.{req}")
-            params.append(
-                Parameter(
-                    name=p["name"],
-                    lower=p["lower"],
-                    upper=p["upper"],
-                    unit=str(p.get("unit", "")),
-                    scale=p.get("scale", "log10"),
-                    nominal=p.get("nominal"),
-                    description=str(p.get("description", "")),
-                )
-            )
-        inputs = _list("inputs")
+        data = _fields(data, "", FIELDS, ("name", "states", "parameters", "derivatives", "outputs"))
         spec = cls(
             name=data["name"],
             description=str(data.get("description", "")),
-            states=tuple(states),
-            parameters=tuple(params),
-            inputs=tuple(inputs),
-            constants=dict(_map("constants")),
-            rates=dict(_map("rates")),
-            derivatives=dict(_map("derivatives")),
-            outputs=dict(_map("outputs")),
-            effects=tuple(_list("effects")),
+            states=tuple(_state(s, i) for i, s in enumerate(_list(data, "states"))),
+            parameters=tuple(_parameter(p, i) for i, p in enumerate(_list(data, "parameters"))),
+            inputs=tuple(_list(data, "inputs")),
+            constants=_map(data, "constants"),
+            rates=_map(data, "rates"),
+            derivatives=_map(data, "derivatives"),
+            outputs=_map(data, "outputs"),
+            effects=tuple(_list(data, "effects")),
         )
         return spec.validate()
 
@@ -364,3 +329,74 @@ class ModelSpec:
         }
         text = json.dumps(payload, separators=(",", ":"))
         return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+def _finite(v: object) -> bool:
+    """A finite real number (not a bool)."""
+    return isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
+
+
+# ---------------------------------------------------------------------------------- from_json
+#: the fields of a spec object, of a state object and of a parameter object (``to_json`` writes them)
+FIELDS = ("name", "description", "states", "inputs", "constants", "parameters", "rates", "derivatives", "outputs",
+          "effects")
+STATE_FIELDS = ("name", "unit", "nonnegative", "description")
+PARAMETER_FIELDS = ("name", "lower", "upper", "unit", "scale", "nominal", "description")
+
+
+def _is_comment(key: object) -> bool:
+    return isinstance(key, str) and key.startswith("_")
+
+
+def _fields(obj: Mapping[str, Any], where: str, allowed: tuple[str, ...], required: tuple[str, ...]) -> dict[str, Any]:
+    """``obj`` without comment keys; an unknown or missing field is a SpecError naming it."""
+    out = {k: v for k, v in obj.items() if not _is_comment(k)}
+    prefix = f"{where}." if where else ""
+    extra = sorted(str(k) for k in set(out) - set(allowed))
+    if extra:
+        raise SpecError(f"unknown field (known: {', '.join(allowed)})", field=prefix + extra[0], token=extra[0])
+    for req in required:
+        if req not in out:
+            raise SpecError("required", field=prefix + req)
+    return out
+
+
+def _list(data: Mapping[str, Any], key: str) -> list[Any]:
+    v = data.get(key, [])
+    if not isinstance(v, list):
+        raise SpecError("must be a list", field=key)
+    return v
+
+
+def _map(data: Mapping[str, Any], key: str) -> dict[str, Any]:
+    v = data.get(key, {})
+    if not isinstance(v, Mapping):
+        raise SpecError("must be an object", field=key)
+    out = {k: val for k, val in v.items() if not _is_comment(k)}
+    if key in ("rates", "derivatives", "outputs"):
+        for k, val in out.items():
+            if not isinstance(val, str):
+                raise SpecError("must be an expression string", field=f"{key}.{k}")
+    return out
+
+
+def _state(s: Any, i: int) -> State:
+    if isinstance(s, str):
+        s = {"name": s}
+    if not isinstance(s, Mapping) or "name" not in s:
+        raise SpecError("must be a name or an object with 'name'", field=f"states[{i}]")
+    s = _fields(s, f"states.{s['name']}", STATE_FIELDS, ("name",))
+    nonneg = s.get("nonnegative", True)
+    if not isinstance(nonneg, bool):
+        raise SpecError("must be true or false", field=f"states.{s['name']}.nonnegative")
+    return State(name=s["name"], unit=str(s.get("unit", "")), nonnegative=nonneg,
+                 description=str(s.get("description", "")))
+
+
+def _parameter(p: Any, i: int) -> Parameter:
+    if not isinstance(p, Mapping) or "name" not in p:
+        raise SpecError("must be an object with 'name'", field=f"parameters[{i}]")
+    p = _fields(p, f"parameters.{p['name']}", PARAMETER_FIELDS, ("name", "lower", "upper"))
+    return Parameter(name=p["name"], lower=p["lower"], upper=p["upper"], unit=str(p.get("unit", "")),
+                     scale=p.get("scale", "log10"), nominal=p.get("nominal"),
+                     description=str(p.get("description", "")))

@@ -26,6 +26,12 @@ from igbt_core.models.symbolic import SymbolicSystem
 __all__ = ["CompiledModel", "compile_system", "generate_source", "kernel_cache_dir"]
 
 _CODEGEN_VERSION = "3"
+#: identifiers the generated kernels use themselves (arguments, modules, builtins): a model name
+#: among them is renamed to ``_<name>`` in the kernels (model names never start with ``_``)
+_KERNEL_NAMES = frozenset({
+    "x", "p", "w", "v", "dx", "J", "Jp", "DJ", "DJp", "y", "Hx", "Hp", "math", "njit", "range", "float",
+    "SIG_RHS", "SIG_JAC", "SIG_JACP", "SIG_DJAC", "SIG_OUT", "SIG_DOUT",
+})
 _LOCK = threading.Lock()
 _LOADED: dict[str, CompiledModel] = {}
 
@@ -156,11 +162,13 @@ def generate_source(system: SymbolicSystem, key: str, part: str = "states") -> s
     if part not in ("states", "sens"):
         raise ValueError("part must be 'states' or 'sens'")
     printer = _Printer({"fully_qualified_modules": True, "standard": "python3"})
-    xs, ps, ws = system.states, system.parameters, system.exogenous
+    rename = _renamed(system)
+    xs, ps, ws = (tuple(rename.get(s, s) for s in group) for group in (system.states, system.parameters,
+                                                                       system.exogenous))
     nx, n_p, ny = len(xs), len(ps), len(system.outputs)
     v = sp.symbols(f"_v0:{nx}", real=True) if nx else ()
-    f = [sp.expand_power_base(e, force=False) for e in system.rhs]
-    h = list(system.outputs)
+    f = [sp.expand_power_base(e.xreplace(rename), force=False) for e in system.rhs]
+    h = [e.xreplace(rename) for e in system.outputs]
 
     def unpack(with_v: bool = False) -> list[str]:
         lines = [f"    {s.name} = x[{i}]" for i, s in enumerate(xs)]
@@ -254,6 +262,12 @@ def generate_source(system: SymbolicSystem, key: str, part: str = "states") -> s
     return "\n".join(head + body)
 
 
+def _renamed(system: SymbolicSystem) -> dict[sp.Symbol, sp.Symbol]:
+    """Symbols whose names the kernels use themselves (e.g. a state ``x``) → ``_<name>``."""
+    symbols = system.states + system.parameters + system.exogenous
+    return {s: sp.Symbol(f"_{s.name}", real=True) for s in symbols if s.name in _KERNEL_NAMES}
+
+
 def _system_key(system: SymbolicSystem) -> str:
     parts = [
         _CODEGEN_VERSION,
@@ -263,6 +277,8 @@ def _system_key(system: SymbolicSystem) -> str:
         repr([sp.srepr(e) for e in system.rhs]),
         repr([sp.srepr(e) for e in system.outputs]),
     ]
+    if _renamed(system):  # such kernels were generated without renaming before: never reuse those files
+        parts.append("renamed")
     return hashlib.sha256("|".join(parts).encode()).hexdigest()[:20]
 
 
