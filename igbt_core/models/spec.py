@@ -45,7 +45,7 @@ def name_fault(name: object) -> str | None:
     """
     if not isinstance(name, str):
         return f"names must be strings, not {type(name).__name__}"
-    if not _NAME.match(name):
+    if not _NAME.fullmatch(name):
         return "names must match " + NAME_PATTERN + " (a letter, then up to 39 letters, digits or underscores)"
     if name == TIME:
         return f"{TIME!r} is the time variable"

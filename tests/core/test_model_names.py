@@ -164,6 +164,7 @@ def test_effect_library_finds_targets_by_structure() -> None:
         ("_x", "names must match"),
         ("c-S", "names must match"),
         ("x" * 41, "names must match"),
+        ("S\n", "names must match"),
     ],
 )
 def test_a_refused_name_says_which_rule_refused_it(name: str, rule: str) -> None:
