@@ -96,7 +96,8 @@ def bench_ensemble_pair(case: PairCase, seed: int = 0, budget: int = 800, loop_s
     baseline = Baseline(f"the best fixed variant ({desc})", vpoint)
     r_bf, _, s_bf = _design(case, rivals, "BF", baseline, seed, budget, settings)
     r_en, ens, s_en = _design(case, rivals, "ensemble", baseline, seed, budget, settings)
-    others = {"BF": bf, "ensemble": ens, "ensemble_pure": replace(ens, ensemble_linear=False)}
+    pure = replace(ens, ensemble_settings=replace(ens.ensemble_settings, linear=False))
+    others = {"BF": bf, "ensemble": ens, "ensemble_pure": pure}
     out: dict[str, Any] = {
         "name": case.name,
         "rivals": [r.label for r in rivals],

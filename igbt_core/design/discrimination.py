@@ -111,13 +111,17 @@ class DiscriminationObjective:
     noise: NoiseModel
     aggregate: str = "min"
     ensemble: tuple[RivalEnsemble, ...] = ()
-    ensemble_linear: bool = True
+    ensemble_settings: EnsembleSettings = EnsembleSettings()
 
     name = "discrimination"
 
     @property
     def criterion(self) -> str:
         return "ensemble" if self.ensemble else "BF"
+
+    @property
+    def ensemble_linear(self) -> bool:
+        return self.ensemble_settings.linear
 
     def with_ensemble(
         self, rng: np.random.Generator, settings: EnsembleSettings | None = None
@@ -128,7 +132,7 @@ class DiscriminationObjective:
         if not self.can_refit:
             raise DesignError("the ensemble criterion needs every rival's problem", field="rivals")
         members = tuple(rival_ensemble(r.problem, r.x_log10, rng, settings) for r in self.rivals)  # type: ignore[arg-type]
-        return replace(self, ensemble=members, ensemble_linear=settings.linear)
+        return replace(self, ensemble=members, ensemble_settings=settings)
 
     def __post_init__(self) -> None:
         if len(self.rivals) < 2:

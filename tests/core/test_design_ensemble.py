@@ -232,13 +232,15 @@ def test_without_the_linear_term_and_with_the_gaps_minimiser_as_members_the_crit
         assert np.all((x > lo) & (x < hi))  # the box does not bind: the analytic minimiser is the gap's
         dphi = r.problem.objective(x) - r.problem.objective(r.x_log10)
         members.append(RivalEnsemble(np.vstack([r.x_log10, x]), np.array([0.0, dphi])))
-    pure = DiscriminationObjective(base.rivals, NOISE, ensemble=tuple(members), ensemble_linear=False)
+    pure = DiscriminationObjective(
+        base.rivals, NOISE, ensemble=tuple(members), ensemble_settings=EnsembleSettings(linear=False)
+    )
     gap = agreement_gap(a.problem, a.x_log10, b.problem, b.x_log10, point, NOISE, max_nfev=200)
     assert pure.evaluate_point(point) == pytest.approx(gap, rel=2e-3)
     # with the estimates alone it is the known-parameter noncentrality dᵀΣ⁻¹d, an upper bound
     alone = DiscriminationObjective(
         base.rivals, NOISE, ensemble=tuple(RivalEnsemble(m.x[:1], m.delta_phi[:1]) for m in members),
-        ensemble_linear=False,
+        ensemble_settings=EnsembleSettings(linear=False),
     )
     d0 = _predictions(a.model, a.x_log10, point)[0] - _predictions(b.model, b.x_log10, point)[0]
     assert alone.evaluate_point(point) == pytest.approx(float(d0 @ d0) / SIGMA**2, rel=1e-6)
@@ -301,3 +303,4 @@ def test_the_same_seed_gives_the_same_members_and_the_same_design():
     r1, r2 = run(one), run(two)
     assert r1.criterion == "ensemble" and r1.design.body() == r2.design.body()
     assert r1.criterion_value == r2.criterion_value and r1.criterion_value >= r1.baseline_value
+
