@@ -113,7 +113,7 @@ def _parameter() -> dict[str, Any]:
             "scale": {"enum": list(SCALES), "default": SCALES[0], "description": "the scale of sampling and "
                       "optimisation: 'log10' (the value's log10 is uniform between log10(lower) and log10(upper)); "
                       "the only scale supported"},
-            "nominal": {"type": ["number", "null"], "default": None, "description": "a reference value within "
+            "nominal": {"type": ["number", "null"], "description": "a reference value within "
                         "[lower, upper], e.g. the value that switches an added effect off (then a "
                         "likelihood-ratio test applies); null for none"},
             "description": {"type": "string", "default": "", "description": "what the parameter means"},

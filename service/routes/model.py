@@ -1,5 +1,5 @@
 """``/model``: the study's current model spec, its versions with their error history, adding an
-effect (a new version) and going back to an earlier version."""
+effect (a new version) and going back to an earlier version; the model format (``/model/schema``)."""
 
 from __future__ import annotations
 
@@ -12,6 +12,7 @@ from sqlalchemy.orm import Session
 
 from igbt_core.discovery import EFFECTS, apply_request
 from igbt_core.models import ModelSpec, SpecError
+from igbt_core.models.schema import model_json_schema
 
 from .. import jobs, store
 from ..db import read_session, write_session
@@ -52,6 +53,21 @@ def read_model(principal: ReadAuth, session: SessionDep) -> ModelPublic:
     mv = store.get_model_version(session, study.id, study.model_version)
     assert mv is not None
     return _public(mv)
+
+
+_SCHEMA = model_json_schema()
+
+
+@router.get("/schema", response_model=None, responses={200: {
+    "description": "The JSON Schema (draft 2020-12) of the model format (ModelSpec), the one in this example",
+    "content": {"application/json": {"schema": {"type": "object", "title": "JSON Schema of ModelSpec"},
+                                     "example": _SCHEMA}}}})
+def read_model_schema() -> dict[str, Any]:
+    """The JSON Schema of a model (the ``spec`` of ``GET /model``, ``config.model`` of a study):
+    every field with its meaning, units and allowed values (``scale``: ``log10``), the name rules
+    and the comment convention (keys beginning with ``_`` are ignored). Public like this OpenAPI
+    document (the same for every study, no study data); docs/models.md explains it with examples."""
+    return model_json_schema()
 
 
 @router.get("/versions", response_model=ModelVersionsPublic, responses=error_responses(401))
