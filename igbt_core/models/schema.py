@@ -87,7 +87,8 @@ def _state() -> dict[str, Any]:
             "unit": {"type": "string", "default": "", "description": "unit of the state, e.g. g, g/L, L (shown, "
                      "not checked)"},
             "nonnegative": {"type": "boolean", "default": True, "description": "true: a negative value is "
-                            "unphysical (a mass, a volume); the integrator keeps such states at or above zero"},
+                            "unphysical (a mass, a volume); a simulation in which the state falls below zero "
+                            "(beyond 1e-6) fails, and screening counts that parameter sample as infeasible"},
             "description": {"type": "string", "default": "", "description": "what the state is"},
         },
         ["name"],
