@@ -103,6 +103,8 @@ class LoopRun:
 
     # ------------------------------------------------------------------------------ the run
     def run(self) -> dict[str, Any]:
+        import igbt_client
+
         stopped, decided, error = "rounds", None, None
         try:
             self._check_study()
@@ -113,6 +115,13 @@ class LoopRun:
                     break
         except LoopStoppedError as exc:
             stopped, error = exc.stopped, {"field": exc.field, "message": exc.message}
+        except igbt_client.APIStatusError as exc:  # the service refused a request of the loop
+            stopped = "failed"
+            error = {"field": exc.field or "service", "message": f"{exc.status_code} {exc.type}: {exc.message}"}
+        except igbt_client.IgbtError as exc:  # the service could not be reached
+            stopped, error = "failed", {"field": "service", "message": str(exc)}
+        except ValueError as exc:  # the plant cannot run an experiment (plant_measurements)
+            stopped, error = "failed", {"field": "plant", "message": str(exc)}
         except KeyboardInterrupt:
             stopped, error = "interrupted", {"field": "loop", "message": "interrupted"}
         return self._result(stopped, decided, error)
