@@ -69,6 +69,7 @@ def _effects(spec: Any) -> dict[str, dict[str, Any]]:
         pool = list(spec.rates) if effect.kind == "rate" else list(spec.state_names)
         targets: list[str] = []
         needs: dict[str, str] = {}
+        failed: dict[str, str] = {}
         for target in pool:
             try:
                 effect.apply(spec, target)
@@ -76,15 +77,30 @@ def _effects(spec: Any) -> dict[str, dict[str, Any]]:
                 if exc.field.startswith("options."):
                     needs[target] = exc.message
                 continue
+            except _ANALYSIS_ERRORS as exc:  # the structural analysis could not decide (e.g. a complex value)
+                failed[target] = f"{type(exc).__name__}: {exc}"
+                continue
             targets.append(target)
-        out[name] = {"kind": effect.kind, "title": effect.title, "targets": targets, "needs_option": needs}
+        out[name] = {"kind": effect.kind, "title": effect.title, "targets": targets, "needs_option": needs,
+                     "not_analysed": failed}
     return out
+
+
+#: what the structural analysis of an odd model may raise (e.g. sqrt(S - 3) at a random point): reported
+_ANALYSIS_ERRORS = (TypeError, ValueError, ArithmeticError)
+
+
+def _roles(spec: Any) -> dict[str, Any]:
+    from igbt_core.discovery.structure import roles
+
+    try:
+        return dict(roles(spec))
+    except _ANALYSIS_ERRORS as exc:
+        return {"error": f"{type(exc).__name__}: {exc}"}
 
 
 def check_report(spec: Any, initial_conditions: str | list[str] = "unknown") -> dict[str, Any]:
     """What ``igbt model check`` prints (``--json``) for a valid spec."""
-    from igbt_core.discovery.structure import roles
-
     return {
         "valid": True,
         "model": spec.name,
@@ -98,7 +114,7 @@ def check_report(spec: Any, initial_conditions: str | list[str] = "unknown") -> 
         "rates": dict(spec.rates),
         "outputs": dict(spec.outputs),
         "identifiability": _identifiability(spec, initial_conditions),
-        "roles": roles(spec),
+        "roles": _roles(spec),
         "effects": _effects(spec),
     }
 
@@ -133,15 +149,18 @@ def _human(d: dict[str, Any]) -> str:
     lines += _m_id(d["identifiability"])
     r = d["roles"]
     lines += ["roles found from the equations:",
-              *[f"  {label}: {', '.join(r[key]) or 'none'}" for key, label in
-                (("biomass", "biomass (X' = r*X)"), ("substrates", "substrates (consumed)"),
-                 ("products", "products (formed)"), ("growth_rates", "growth rates"))], ""]
+              *([f"  not found: {r['error']}"] if "error" in r else
+                [f"  {label}: {', '.join(r[key]) or 'none'}" for key, label in
+                 (("biomass", "biomass (X' = r*X)"), ("substrates", "substrates (consumed)"),
+                  ("products", "products (formed)"), ("growth_rates", "growth rates"))]), ""]
     lines.append("effects of the library (effect -> targets):")
     width = max(len(n) for n in d["effects"])
     for name, e in d["effects"].items():
         lines.append(f"  {name:<{width}}  {', '.join(e['targets']) or 'none'}")
         for target, why in e["needs_option"].items():
             lines.append(f"  {'':<{width}}  ({target}: {why})")
+        for target, why in e["not_analysed"].items():
+            lines.append(f"  {'':<{width}}  ({target}: not analysed: {why})")
     return "\n".join(lines)
 
 
