@@ -207,3 +207,15 @@ def test_a_bad_plant_file_exits_2_naming_the_field(tmp_path: Path) -> None:
     err = json.loads(proc.stdout)["error"]
     assert err["field"] == "parameters.m_s" and "prior bounds" in err["message"]
     assert "parameters.m_s" in proc.stderr
+
+
+def test_a_wait_that_runs_out_stops_the_loop_naming_it() -> None:
+    """Every wait is bounded: 0.5 s is too short for the first estimate → stopped "timeout" at
+    ``estimate``, exit 1, and the in-process service is stopped (the command returns)."""
+    started = time.monotonic()
+    proc = _loop("--plant", str(EXAMPLE), "--model", "fedbatch", "--wait-timeout", "0.5", "--json", timeout=300)
+    assert proc.returncode == 1, proc.stderr[-3000:]
+    out = json.loads(proc.stdout)
+    assert out["stopped"] == "timeout" and out["error"]["field"] == "estimate" and "0.5 s" in out["error"]["message"]
+    assert out["decided"] is None and out["rounds"] == []
+    assert time.monotonic() - started < 120
