@@ -6,7 +6,7 @@ the ensemble criterion (:mod:`igbt_core.design.ensemble`), with the same budget,
 and final choice (the agreement gap of the best candidates), both against the strongest fixed
 variant (best agreement gap). Reported per pair: the robust separation √Δ (agreement gap) of each
 design and of the variant, the ratios, the design seconds (the ensemble's construction included),
-each design's other criteria, and the closed loop (plant + noise, both rivals refitted, ΔBIC) for
+each design's value under every criterion, and the closed loop (plant + noise, both rivals refitted, ΔBIC) for
 both designs on the same noise seeds.
 """
 
@@ -59,8 +59,8 @@ def _summary(result: DesignResult, seconds: float, others: dict[str, Discriminat
         "linear_sigma": d.separation_sigma,
         "seconds": seconds,
         "evaluations": result.evaluations,
-        # √ of each criterion on this design (ensemble: min over member pairs; pure: without the
-        # linear term, an upper bound on the global agreement gap)
+        # √ of each criterion on this design: BF; the ensemble one without the linear term (an upper
+        # bound on the global agreement gap) and with it (never above the linearised gap)
         "criteria_sigma": {k: _sigma(o.evaluate_point(result.design)) for k, o in others.items()},
         "design": result.design.body(),
     }
@@ -96,8 +96,11 @@ def bench_ensemble_pair(case: PairCase, seed: int = 0, budget: int = 800, loop_s
     baseline = Baseline(f"the best fixed variant ({desc})", vpoint)
     r_bf, _, s_bf = _design(case, rivals, "BF", baseline, seed, budget, settings)
     r_en, ens, s_en = _design(case, rivals, "ensemble", baseline, seed, budget, settings)
-    pure = replace(ens, ensemble_settings=replace(ens.ensemble_settings, linear=False))
-    others = {"BF": bf, "ensemble": ens, "ensemble_pure": pure}
+    others = {
+        "BF": bf,
+        "ensemble_pure": replace(ens, ensemble_settings=replace(ens.ensemble_settings, linear=False)),
+        "ensemble_linear": replace(ens, ensemble_settings=replace(ens.ensemble_settings, linear=True)),
+    }
     out: dict[str, Any] = {
         "name": case.name,
         "rivals": [r.label for r in rivals],

@@ -19,20 +19,24 @@ target. A member is kept only with ``Φ_k ≤ Φ̂ + χ²_p(0.95)``. Cost: at mo
 the design's samples, ``Σ`` the noise variance at the estimates' mean prediction and
 ``c_kl = ΔΦ_ik + ΔΦ_jl`` the members' misfit of the data so far:
 
+    E_ij = min over (k, l) of  c_kl + d_klᵀ Σ⁻¹ d_kl                          (default)
     E_ij = min over (k, l) of  c_kl + d_klᵀ (Σ + S_i + S_j)⁻¹ d_kl            (``linear=True``)
-    E_ij = min over (k, l) of  c_kl + d_klᵀ Σ⁻¹ d_kl                          (``linear=False``)
 
-with ``S = G C Gᵀ`` the rivals' linearised prediction covariance at θ̂ (as in Buzzi-Ferraris).
-The pair of estimates gives ``dᵀ(Σ + S_i + S_j)⁻¹d``, the linearised agreement gap; the other
-members add the nonlinear moves the linearisation does not see, so ``E`` is never above the
-linearised gap. ``linear=False`` is the agreement gap's own objective evaluated at the member
-pairs (an upper bound on the gap, exact when the ensemble holds the gap's minimiser; for models
-linear in θ, ``linear=True`` lies between ``d₀ᵀ(Σ + 2S)⁻¹d₀`` and the gap, equal to the gap with
-the estimate alone). Members are simulated without sensitivities, all of them in one batch per
-optimiser generation. A min over pairs is not additive over samples, so the greedy selection
-recomputes the min for every candidate sample from additive per-pair sums (with
-``linear=True`` the Woodbury factor ``(I + M)⁻¹`` is shared by all member pairs, since every
-pair uses the estimates' sensitivities).
+The default is the agreement gap's own objective evaluated at the member pairs: every pair is a
+feasible point of the gap's minimisation, so ``E`` bounds the (global) gap from above, with
+equality when the ensemble holds the gap's minimiser; the pair of estimates alone gives the
+known-parameter noncentrality ``dᵀΣ⁻¹d``. Members are simulated without sensitivities, all of them
+in one batch per optimiser generation, so a generation costs about what a Buzzi-Ferraris one does
+(measured on the benchmark pairs, :mod:`igbt_core.benchmarks.design_ensemble`).
+``linear=True`` adds to every pair the linearised freedom ``S = G C Gᵀ`` of the rivals at θ̂
+(as in Buzzi-Ferraris; sensitivities needed): the pair of estimates then gives the linearised
+gap ``dᵀ(Σ + S_i + S_j)⁻¹d`` and ``E`` is never above it; for models linear in θ it lies between
+``d₀ᵀ(Σ + 2S)⁻¹d₀`` and the gap (equal to the gap with the estimate alone). It double-counts the
+members' moves and was measured to give no better designs than the default, at a higher cost.
+
+A min over pairs is not additive over samples, so the greedy selection recomputes the min for
+every candidate sample from additive per-pair sums (with ``linear=True`` the Woodbury factor
+``(I + M)⁻¹`` is shared by all member pairs, since every pair uses the estimates' sensitivities).
 """
 
 from __future__ import annotations
@@ -71,7 +75,7 @@ class EnsembleSettings:
     directions from the covariance (one way each); ``target``: ΔΦ the first step aims at
     (χ²₁(0.95)); ``accept``: largest ΔΦ kept (default χ²_p(0.95)); ``tries``: step adjustments per
     direction; ``max_nfev``: evaluations per pinned refit; ``linear``: add the linearised freedom
-    ``S_i + S_j`` at θ̂ to every member pair (module docstring)."""
+    ``S_i + S_j`` at θ̂ to every member pair (module docstring; off by default)."""
 
     directions: int = 2
     random: int = 2
@@ -79,7 +83,7 @@ class EnsembleSettings:
     accept: float | None = None
     tries: int = 3
     max_nfev: int = 15
-    linear: bool = True
+    linear: bool = False
 
     def __post_init__(self) -> None:
         if self.directions < 0 or self.random < 0:

@@ -1,10 +1,11 @@
 """The ensemble discrimination criterion (igbt_core.design.ensemble) against independent references.
 
 * members fit the data so far acceptably (Φ recomputed) and reach along a flat ridge;
-* for models linear in θ: the criterion with the estimate alone is the agreement gap; with members
-  it is the min over member pairs of c_kl + d_klᵀ(Σ + S_i + S_j)⁻¹d_kl (recomputed here from plain
-  simulations) and lies between d₀ᵀ(Σ + 2S)⁻¹d₀ and the gap; without the linear term and with the
-  gap's analytic minimiser among the members it *is* the gap;
+* for models linear in θ: the default criterion (no linear term) with the gap's analytic minimiser
+  among the members *is* the agreement gap, with the estimates alone it is dᵀΣ⁻¹d; with the linear
+  term and the estimate alone it is the gap, with members the min over member pairs of
+  c_kl + d_klᵀ(Σ + S_i + S_j)⁻¹d_kl (recomputed here from plain simulations), between
+  d₀ᵀ(Σ + 2S)⁻¹d₀ and the gap;
 * identical rivals give 0; the greedy selection's value equals the value of its design; the same
   seed gives the same members and the same design.
 """
@@ -156,8 +157,8 @@ def test_members_need_a_generator_and_the_criterion_needs_the_rivals_problems():
 # --------------------------------------------------------------------------------------------- linear rivals
 
 
-def test_with_the_estimate_alone_the_criterion_of_linear_rivals_is_the_agreement_gap():
-    obj = _objective(EnsembleSettings(directions=0, random=0))
+def test_with_the_estimate_alone_and_the_linear_term_the_criterion_of_linear_rivals_is_the_gap():
+    obj = _objective(EnsembleSettings(directions=0, random=0, linear=True))
     assert obj.criterion == "ensemble" and [e.size for e in obj.ensemble] == [1, 1]
     (a, b), point = obj.rivals, _point()
     gap = agreement_gap(a.problem, a.x_log10, b.problem, b.x_log10, point, NOISE, max_nfev=200)
@@ -166,7 +167,7 @@ def test_with_the_estimate_alone_the_criterion_of_linear_rivals_is_the_agreement
 
 
 def test_the_criterion_is_the_min_over_member_pairs_and_lies_between_the_bounds_for_linear_rivals():
-    obj = _objective(EnsembleSettings(directions=2, random=2))
+    obj = _objective(EnsembleSettings(directions=2, random=2, linear=True))
     (a, b), point = obj.rivals, _point()
     ens_a, ens_b = obj.ensemble
     assert ens_a.size >= 3 and ens_b.size >= 3
@@ -232,15 +233,12 @@ def test_without_the_linear_term_and_with_the_gaps_minimiser_as_members_the_crit
         assert np.all((x > lo) & (x < hi))  # the box does not bind: the analytic minimiser is the gap's
         dphi = r.problem.objective(x) - r.problem.objective(r.x_log10)
         members.append(RivalEnsemble(np.vstack([r.x_log10, x]), np.array([0.0, dphi])))
-    pure = DiscriminationObjective(
-        base.rivals, NOISE, ensemble=tuple(members), ensemble_settings=EnsembleSettings(linear=False)
-    )
+    pure = DiscriminationObjective(base.rivals, NOISE, ensemble=tuple(members))  # the default: no linear term
     gap = agreement_gap(a.problem, a.x_log10, b.problem, b.x_log10, point, NOISE, max_nfev=200)
     assert pure.evaluate_point(point) == pytest.approx(gap, rel=2e-3)
     # with the estimates alone it is the known-parameter noncentrality dᵀΣ⁻¹d, an upper bound
     alone = DiscriminationObjective(
-        base.rivals, NOISE, ensemble=tuple(RivalEnsemble(m.x[:1], m.delta_phi[:1]) for m in members),
-        ensemble_settings=EnsembleSettings(linear=False),
+        base.rivals, NOISE, ensemble=tuple(RivalEnsemble(m.x[:1], m.delta_phi[:1]) for m in members)
     )
     d0 = _predictions(a.model, a.x_log10, point)[0] - _predictions(b.model, b.x_log10, point)[0]
     assert alone.evaluate_point(point) == pytest.approx(float(d0 @ d0) / SIGMA**2, rel=1e-6)
