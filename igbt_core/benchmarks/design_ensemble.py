@@ -140,4 +140,4 @@ def bench_ensemble(seed: int = 0, budget: int = 800, loop_seeds: int = 3,
 
 
 if __name__ == "__main__":  # pragma: no cover
-    print(json.dumps(bench_ensemble(), indent=1, default=float))
+    print(json.dumps(bench_ensemble(loop_seeds=10), indent=1, default=float))
