@@ -158,7 +158,7 @@ def _design(args: argparse.Namespace) -> dict[str, Any]:
             rng=np.random.default_rng(args.seed + 1),
         )
     else:
-        objective = _discrimination(problem, improvement, rivals_wanted, noise)
+        objective = _discrimination(problem, improvement, rivals_wanted, noise, np.random.default_rng(args.seed + 2))
     result = design_experiment(
         objective,
         space,
@@ -217,8 +217,8 @@ def _fit(spec: Any, ds: Any, noise: Any, args: argparse.Namespace, effects: Sequ
     return problem, fitted.improvement
 
 
-def _discrimination(problem: Any, improvement: Any, wanted: list[tuple[str, str]], noise: Any) -> Any:
-    from igbt_core.design import DesignError, DiscriminationObjective, rival
+def _discrimination(problem: Any, improvement: Any, wanted: list[tuple[str, str]], noise: Any, rng: Any) -> Any:
+    from igbt_core.design import DesignError, discrimination_objective, rival
     from igbt_core.discovery import problem_for
 
     from .designs import default_rivals
@@ -240,7 +240,7 @@ def _discrimination(problem: Any, improvement: Any, wanted: list[tuple[str, str]
         if c is None:
             raise DesignError(f"{effect}:{target} could not be fitted (skipped by the diagnosis)", field="rival")
         rivals.append(rival(f"{effect}({target})", problem_for(c.spec, problem), c.fit.x))
-    return DiscriminationObjective(tuple(rivals), noise)
+    return discrimination_objective(rivals, noise, rng)
 
 
 # --------------------------------------------------------------------------------------------- the space

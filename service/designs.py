@@ -208,7 +208,7 @@ def _log10_values(spec: ModelSpec, values: Mapping[str, float | None]) -> np.nda
 
 def _discrimination(problem: Any, x: np.ndarray, job: DesignInput) -> Any:
     """Rivals: ``current`` (the estimate) and the diagnosis's candidates at their fitted values."""
-    from igbt_core.design import DiscriminationObjective, rival
+    from igbt_core.design import discrimination_objective, rival
     from igbt_core.discovery import apply_effect, problem_for
 
     rivals = []
@@ -222,7 +222,7 @@ def _discrimination(problem: Any, x: np.ndarray, job: DesignInput) -> Any:
         if values is None:
             raise DesignError(f"{effect}:{target} is not a fitted candidate of the diagnosis", field="rivals")
         rivals.append(rival(f"{effect}({target})", problem_for(spec_r, problem), _log10_values(spec_r, values)))
-    return DiscriminationObjective(tuple(rivals), job.config.noise)
+    return discrimination_objective(rivals, job.config.noise, np.random.default_rng(job.seed + 2))
 
 
 def result_json(result: DesignResult) -> dict[str, Any]:

@@ -37,7 +37,7 @@ from igbt_core.design import (
     precision_objective,
 )
 from igbt_core.design.api import point_status
-from igbt_core.design.discrimination import DiscriminationObjective, Rival, rival
+from igbt_core.design.discrimination import DiscriminationObjective, Rival, discrimination_objective, rival
 from igbt_core.design.errors import OK
 from igbt_core.design.loop import Plant, plant_measurements, run_loop
 from igbt_core.design.space import uniform_times
@@ -419,8 +419,8 @@ def bench_pair(
     noise, both rivals refitted, ΔBIC after each round)."""
     data = pair_data(case, seed)
     rivals = fitted_rivals(case, data, seed)
-    objective = DiscriminationObjective(rivals, case.plant.noise)
-    variants = fixed_variants(case, objective)
+    objective = discrimination_objective(rivals, case.plant.noise, np.random.default_rng(seed + 2))
+    variants = fixed_variants(case, DiscriminationObjective(rivals, case.plant.noise))  # valued by BF and the gap
     desc, vpoint, _, vrobust = _best(variants, 3)  # the strongest variant: best worst-case separation
     vlinear = _best(variants, 2)
     t0 = time.perf_counter()
@@ -441,7 +441,7 @@ def bench_pair(
     def designed(current: Any, rnd: int) -> DesignPoint:
         if rnd == 1:
             return result.design
-        obj = DiscriminationObjective(tuple(current), case.plant.noise)
+        obj = discrimination_objective(current, case.plant.noise, np.random.default_rng(seed + 2 + rnd))
         return design_experiment(
             obj,
             case.space,

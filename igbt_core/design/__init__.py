@@ -16,6 +16,7 @@ from igbt_core.design.criteria import information_value as information_value
 from igbt_core.design.criteria import separation as separation
 from igbt_core.design.discrimination import DiscriminationObjective as DiscriminationObjective
 from igbt_core.design.discrimination import Rival as Rival
+from igbt_core.design.discrimination import discrimination_objective as discrimination_objective
 from igbt_core.design.discrimination import rival as rival
 from igbt_core.design.errors import DESIGN_STATUS as DESIGN_STATUS
 from igbt_core.design.errors import STATUS_NAMES as STATUS_NAMES
@@ -48,6 +49,7 @@ __all__ = [
     "Rival",
     "SamplingPlan",
     "design_experiment",
+    "discrimination_objective",
     "evaluate_designs",
     "existing_information",
     "expected_delta_phi",

@@ -61,7 +61,7 @@ from igbt_core.models.spec import ModelSpec
 from igbt_core.simulate.batch import SimOptions
 from igbt_core.simulate.experiment import Experiment
 
-__all__ = ["DiscriminationObjective", "Rival", "rival"]
+__all__ = ["DiscriminationObjective", "Rival", "discrimination_objective", "rival"]
 
 DENSE_POINTS = 121
 
@@ -489,3 +489,16 @@ def _robust_sigma(outlook: Sequence[BicOutlook]) -> float:
     """√Δ of the worst pair's agreement gap (NaN when there are no refitted values)."""
     gaps = [b.agreement for b in outlook if math.isfinite(b.agreement)]
     return math.sqrt(max(min(gaps), 0.0)) if gaps else math.nan
+
+
+def discrimination_objective(
+    rivals: Sequence[Rival], noise: NoiseModel, rng: np.random.Generator, *, criterion: str = "ensemble"
+) -> DiscriminationObjective:
+    """The discrimination objective of every caller (the service's design job, ``igbt design``, the
+    benchmark): by default the ensemble criterion (``rng`` draws its members' random directions),
+    measured in the closed loop to separate rivals more robustly than Buzzi-Ferraris alone
+    (docs/design.md); ``criterion="BF"`` for the linearised Buzzi-Ferraris criterion."""
+    if criterion not in ("ensemble", "BF"):
+        raise DesignError(f"expected 'ensemble' or 'BF', got {criterion!r}", field="criterion")
+    objective = DiscriminationObjective(tuple(rivals), noise)
+    return objective.with_ensemble(rng) if criterion == "ensemble" else objective
