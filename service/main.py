@@ -90,7 +90,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             app.state.committer.close()
             engine.dispose()
 
-    app = FastAPI(title="igbt", version="0.1.0", description=DESCRIPTION, openapi_tags=TAGS, lifespan=lifespan)
+    # /docs: served by service.api_docs from an installed package (FastAPI's own loads a CDN); no /redoc
+    app = FastAPI(title="igbt", version="0.1.0", description=DESCRIPTION, openapi_tags=TAGS, lifespan=lifespan,
+                  docs_url=None, redoc_url=None)
     app.state.settings = settings
     app.state.engine = engine
     app.state.read_sessions = read_sessions
@@ -111,6 +113,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     for module in (experiments, measurements, estimate, model, diagnostics, design, study, health):
         app.include_router(module.router)
     app.include_router(__import__(f"{__package__}.dashboard", fromlist=["router"]).router)  # GET / (dashboard)
+    app.include_router(__import__(f"{__package__}.api_docs", fromlist=["router"]).router)  # GET /docs
     app.add_middleware(BodyLimitMiddleware, max_bytes=settings.max_body_bytes)
     app.add_middleware(RequestLogMiddleware, metrics=metrics)
     return app

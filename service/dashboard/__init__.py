@@ -41,7 +41,7 @@ from ..deps import ReadAuth, SettingsDep
 from ..errors import NotFoundError, UnavailableError
 from ..models import DesignRow, Estimate, Job, ModelVersion, Study
 
-__all__ = ["router", "plotly_js_path", "CSP"]
+__all__ = ["CSP", "PAGE_HEADERS", "plotly_js_path", "router", "vendor_file"]
 
 STATIC = Path(__file__).resolve().parent / "static"
 _MEDIA = {".html": "text/html; charset=utf-8", ".js": "text/javascript; charset=utf-8",
@@ -50,7 +50,7 @@ _MEDIA = {".html": "text/html; charset=utf-8", ".js": "text/javascript; charset=
 #: The page loads only its own origin's files; Plotly needs inline styles (it injects them).
 CSP = ("default-src 'none'; script-src 'self'; style-src 'self' 'unsafe-inline'; img-src 'self' data: blob:; "
        "connect-src 'self'; font-src 'self'; base-uri 'none'; form-action 'self'; frame-ancestors 'none'")
-_PAGE_HEADERS = {"Content-Security-Policy": CSP, "Cache-Control": "no-cache", "X-Content-Type-Options": "nosniff",
+PAGE_HEADERS = {"Content-Security-Policy": CSP, "Cache-Control": "no-cache", "X-Content-Type-Options": "nosniff",
                  "Referrer-Policy": "no-referrer", "X-Frame-Options": "DENY"}
 _HEARTBEAT_SECONDS = 15.0
 
@@ -100,7 +100,7 @@ def _gzipped(path: str, mtime: float) -> bytes:
 @router.get("/dashboard", response_class=HTMLResponse)
 def index() -> HTMLResponse:
     """The dashboard page."""
-    return HTMLResponse(_index_html(), headers=_PAGE_HEADERS)
+    return HTMLResponse(_index_html(), headers=PAGE_HEADERS)
 
 
 @router.get("/dashboard/static/{name:path}")
@@ -112,6 +112,18 @@ def static_file(name: str) -> FileResponse:
                         headers={"Cache-Control": "no-cache", "X-Content-Type-Options": "nosniff"})
 
 
+def vendor_file(request: Request, path: Path, *, immutable: bool = True) -> Response:
+    """A file of an installed package (gzip when accepted; cached for a year when the page asks for
+    it with a version in the query)."""
+    cache = "public, max-age=31536000, immutable" if immutable else "no-cache"
+    headers = {"Cache-Control": cache, "Vary": "Accept-Encoding", "X-Content-Type-Options": "nosniff"}
+    media = _MEDIA.get(path.suffix, "application/octet-stream")
+    if path.suffix in (".js", ".css") and "gzip" in request.headers.get("accept-encoding", ""):
+        body = _gzipped(str(path), path.stat().st_mtime)
+        return Response(body, media_type=media, headers=headers | {"Content-Encoding": "gzip"})
+    return FileResponse(path, media_type=media, headers=headers)
+
+
 @router.get("/dashboard/vendor/plotly.min.js")
 def plotly_js(request: Request) -> Response:
     """Plotly's bundle from the installed ``plotly`` package (cached for a year: the page asks for
@@ -119,12 +131,7 @@ def plotly_js(request: Request) -> Response:
     path = plotly_js_path()
     if path is None:
         raise NotFoundError("the plotting library is not installed on this server (pip install plotly)")
-    headers = {"Cache-Control": "public, max-age=31536000, immutable", "Vary": "Accept-Encoding",
-               "X-Content-Type-Options": "nosniff"}
-    if "gzip" in request.headers.get("accept-encoding", ""):
-        body = _gzipped(str(path), path.stat().st_mtime)
-        return Response(body, media_type=_MEDIA[".js"], headers=headers | {"Content-Encoding": "gzip"})
-    return FileResponse(path, media_type=_MEDIA[".js"], headers=headers)
+    return vendor_file(request, path)
 
 
 # ------------------------------------------------------------------------------------------ events

@@ -1,10 +1,12 @@
 """The dashboard's routes in-process (no browser): the page and its files, Plotly from the installed
 package, the events stream (with its summary of the designs) and the effect library — key-scoped
-like the rest of the API."""
+like the rest of the API; ``/docs`` from the installed package under the same CSP; and the page's
+scripts never recompute a verdict the API gives."""
 
 from __future__ import annotations
 
 import json
+import re
 import threading
 import warnings
 from collections.abc import Iterator
@@ -17,7 +19,8 @@ warnings.filterwarnings("ignore", message="Using `httpx` with `starlette.testcli
 from fastapi.testclient import TestClient  # noqa: E402
 
 from service import Settings, create_app, create_key, create_study, designs, store  # noqa: E402
-from service.dashboard import CSP, FILES, plotly_js_path  # noqa: E402
+from service.api_docs import ASSETS, assets_dir  # noqa: E402
+from service.dashboard import CSP, FILES, STATIC, plotly_js_path  # noqa: E402
 from service.db import write_session  # noqa: E402
 
 EXPERIMENT = {"id": "AV1", "initial_state": {"c_S": 27.0, "c_X": 3.0, "c_P": 0.0, "V": 1.0},
@@ -166,3 +169,37 @@ def test_events_summarise_the_designs(app: App) -> None:
         second = designs.add_design(s, app.study, row.model_version, row.revision, {"objective": "precision"}, 2)
         pk2 = second.pk
     assert _events(app, app.keys["read"])[0]["design"] == f"{pk2}:queued:2:1:1"
+
+
+def test_docs_is_swagger_ui_from_the_installed_package_under_the_dashboards_csp(app: App) -> None:
+    folder = assets_dir()
+    assert folder is not None, "fastapi-offline (a declared dependency) is not installed"
+    r = app.client.get("/docs")
+    assert r.status_code == 200 and r.headers["content-security-policy"] == CSP
+    assert r.headers["x-frame-options"] == "DENY"
+    assert "<script>" not in r.text and "http" not in r.text  # no inline script, nothing from another host
+    for src in re.findall(r'(?:src|href)="([^"]+)"', r.text):
+        assert src.startswith("/docs/static/"), src
+        assert app.client.get(src).status_code == 200, src
+    for name in ASSETS:
+        got = app.client.get(f"/docs/static/{name}", headers={"Accept-Encoding": "gzip"})
+        assert got.status_code == 200 and got.content == (folder / name).read_bytes(), name
+    init = app.client.get("/docs/static/swagger-init.js").text
+    assert "validatorUrl: null" in init and "dataset.openapiUrl" in init
+    for bad in ("nope.js", "../core.py", "redoc.standalone.js"):
+        assert app.client.get(f"/docs/static/{bad}").status_code == 404, bad
+    assert app.client.get("/redoc").status_code == 404
+    paths = app.client.get("/openapi.json").json()["paths"]
+    assert not [p for p in paths if p.startswith("/docs")]
+
+
+# a verdict of GET /diagnostics recomputed from its numbers (a p-value against a threshold, ΔBIC
+# against 10, χ² against α) instead of read from "significant", "adequate", "near_equivalent", "verdict"
+RECOMPUTED = re.compile(r"(p_value|\.p\b|alpha|delta_bic|margin_bic|expected|reduced_chi2)\s*(<|<=|>|>=)\s*[0-9.]"
+                        r"|[0-9.]\s*(<|<=|>|>=)\s*\w*\.(lr_p_value|chi2_p_value|delta_bic|margin_bic|expected)")
+
+
+def test_the_page_never_recomputes_a_verdict() -> None:
+    found = [f"{path.name}:{i}: {line.strip()}" for path in sorted((STATIC / "js").glob("*.js"))
+             for i, line in enumerate(path.read_text(encoding="utf-8").splitlines(), 1) if RECOMPUTED.search(line)]
+    assert not found, "\n".join(found)

@@ -294,9 +294,10 @@ export class DesignPanel {
                                                'expected (linearised)', 'agreement gap Δ'].map((h) => el('th', { scope: 'col' }, h))));
     const rows = (r.expected_delta_bic || []).map((b) => el('tr', {}, el('th', { scope: 'row' }, b.if_true),
       el('td', {}, b.against), el('td', {}, fmt(b.current, 4)),
-      el('td', { class: typeof b.expected === 'number' && b.expected >= 10 ? 'good' : null }, fmt(b.expected, 4)),
+      el('td', {}, fmt(b.expected, 4)),
       el('td', {}, fmt(b.expected_linearised, 4)), el('td', {}, fmt(b.agreement_gap, 4))));
-    $('design-bic-table').replaceChildren(el('caption', {}, 'Expected ΔBIC (rival − true model); ≥ 10 settles it'),
+    $('design-bic-table').replaceChildren(el('caption', {}, 'Expected ΔBIC (rival − true model); the text above says '
+      + 'whether one such experiment settles it'),
                                           head, el('tbody', {}, rows));
     const design = r.design;
     const t0 = typeof design.t0 === 'number' ? design.t0 : 0;
