@@ -1,4 +1,4 @@
-"""``igbt bench {simulate,service,improve,scaling,design,calibration}``: figures with a baseline
+"""``igbt bench {simulate,service,improve,scaling,design,calibration,cli}``: figures with a baseline
 measured in the same run."""
 
 from __future__ import annotations
@@ -148,6 +148,11 @@ def _human_calibration(d: dict[str, Any]) -> str:
                 f"    {label:<9} {r['false_alarms']:3d}/{r['n']:<3d} = {100 * r['rate']:5.1f} %"
                 f"  (95 % CI {100 * lo:.1f}–{100 * hi:.1f} %)"
             )
+        cov = x["coverage_95"]
+        lines.append(
+            "    95 % band of the mean, validation experiments: "
+            + ", ".join(f"{b} {100 * cov[b].get('validation_mean', float('nan')):.1f} %" for b in cov)
+        )
     lines.append(f"{d['seconds']:.0f} s on {d['workers']} workers")
     return "\n".join(lines)
 
@@ -158,6 +163,13 @@ def _calibration(args: argparse.Namespace) -> tuple[dict[str, Any], Callable[[di
     return bench_calibration(seeds=args.seeds, first_seed=args.seed), _human_calibration
 
 
+# ----------------------------------------------------------------------------- cli
+def _cli(args: argparse.Namespace) -> tuple[dict[str, Any], Callable[[dict[str, Any]], str]]:
+    from service.cli.startup import bench_cli, human_cli
+
+    return bench_cli(repeats=args.repeats), human_cli
+
+
 #: benchmark name → runner returning (JSON result, human formatter); the order is the CLI's
 _BENCHMARKS: dict[str, Callable[[argparse.Namespace], tuple[dict[str, Any], Callable[[dict[str, Any]], str]]]] = {
     "simulate": _simulate,
@@ -166,6 +178,7 @@ _BENCHMARKS: dict[str, Callable[[argparse.Namespace], tuple[dict[str, Any], Call
     "scaling": _scaling,
     "design": _design,
     "calibration": _calibration,
+    "cli": _cli,
 }
 
 
