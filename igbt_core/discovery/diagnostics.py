@@ -122,7 +122,9 @@ class ValidationUncertainty:
 
 @dataclass(frozen=True)
 class ValidationDiagnosis:
-    """The validation experiments at the estimate: raw Φ_val, the innovations' ``eᵀe`` and its χ² p."""
+    """The validation experiments at the estimate: raw Φ_val, the test statistic with the parameter
+    uncertainty included (``objective_adjusted``: the innovations' ``eᵀe``, or Δ of the profile
+    test) and its χ² p; residuals and NRMSE at the estimate; how the uncertainty entered."""
 
     objective: float  # Φ_val = Σ r_v²
     objective_adjusted: float  # eᵀe, parameter uncertainty included
@@ -206,7 +208,7 @@ def _nonlinear_rule(mode: str, lin: ValidationCovariance, linear_rejects: bool, 
         return "linear", f"every parameter practically identifiable (largest RSE {100 * lin.max_rse:.0f} %)"
     return "profile", (
         f"the linear validation test rejects while a parameter is practically non-identifiable "
-        f"(largest RSE {100 * lin.max_rse:.0g} % ≥ {100 * RSE_THRESHOLD:.0f} %): linearisation not trusted"
+        f"(largest RSE {100 * lin.max_rse:.0f} % ≥ {100 * RSE_THRESHOLD:.0f} %): linearisation not trusted"
     )
 
 
@@ -234,6 +236,8 @@ def _ensemble_test(
 def _profile_test(ctx: _Context, record: ValidationUncertainty) -> tuple[_Test | None, ValidationUncertainty]:
     rng = np.random.default_rng(ctx.seed)
     prof = profile_validation(ctx.problem, ctx.validation, ctx.x, rng, ctx.profile)
+    if not np.isfinite(prof.statistic):
+        return None, replace(record, reason=record.reason + "; the joint refit failed, linear kept", seed=ctx.seed)
     p = float(stats.chi2.sf(prof.statistic, ctx.validation.n_measurements))
     at_joint = evaluate(ctx.validation, prof.x)
     failures = locate(at_joint, ctx.alpha, ctx.min_effect, "validation", ctx.units)

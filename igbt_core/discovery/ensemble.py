@@ -20,6 +20,13 @@ a posterior (its spread depends on the box and the sample count); profiles give 
 intervals, not a joint predictive distribution, and need a constrained fit per prediction.
 For a model linear in θ the bootstrap's covariance is ``(JᵀJ)⁻¹``, the linear one (tested).
 
+Its limit (measured, ``docs/calibration.md``): the bootstrap replays the estimation around θ̂.
+When θ̂ sits far along a curved ridge from the truth, the spread of refits there is not the
+distance to the truth, so it halves the false alarms of the linearised validation test on the
+case study but does not remove them; the verdict therefore uses the profile test
+(:func:`~igbt_core.discovery.innovations.profile_validation`), and the ensemble serves as an
+option and for bands (never narrower than the delta method's).
+
 The ensemble's second moment about the prediction at θ̂, ``E[d dᵀ]`` with
 ``d_b = (y(θ*_b) − y(θ̂))/σ``, is the mean-squared-error matrix (covariance plus squared bias).
 It is combined with the linear one by the Loewner maximum (:func:`loewner_max`): the result is
