@@ -79,6 +79,26 @@ def _validation(v: ValidationDiagnosis | None) -> dict[str, Any] | None:
         "chi2_p_value": _num(v.chi2_p_value),
         "nrmse": _table(v.nrmse),
         "residuals": _residuals(v.residuals),
+        "uncertainty": _uncertainty(v.uncertainty),
+    }
+
+
+def _uncertainty(u: Any) -> dict[str, Any] | None:
+    """How the parameter uncertainty entered the validation test (docs/calibration.md)."""
+    if u is None:
+        return None
+    ens, prof = u.ensemble, u.profile
+    return {
+        "method": u.method, "reason": u.reason, "max_rse": _num(u.max_rse),
+        "linear_objective_adjusted": _num(u.linear_objective_adjusted),
+        "linear_chi2_p_value": _num(u.linear_chi2_p_value), "linear_failures": u.linear_failures,
+        "ensemble": None if ens is None else {"members": ens.members, "failed": ens.failed, "n_eval": ens.n_eval,
+                                              "seconds": _num(ens.seconds)},
+        "profile": None if prof is None else {
+            "parameters": {k: _num(x) for k, x in prof.parameters.items()}, "fit_increase": _num(prof.fit_increase),
+            "validation_objective": _num(prof.validation_objective), "n_eval": prof.n_eval,
+            "seconds": _num(prof.seconds)},
+        "seed": u.seed,
     }
 
 

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
@@ -77,6 +77,22 @@ class DiagnosisTestsPublic(_DiagnosisPart):
     by_series: list[SeriesTestPublic] | None = None
 
 
+class ValidationUncertaintyPublic(_DiagnosisPart):
+    """How the parameter uncertainty entered the validation test (docs/calibration.md): ``method``
+    linear | ensemble | profile | none, why, the largest RSE, the linear test beside it, the
+    ensemble's or the joint refit's record, the seed."""
+
+    method: str | None = None
+    reason: str | None = None
+    max_rse: Num = None
+    linear_objective_adjusted: Num = None
+    linear_chi2_p_value: Num = None
+    linear_failures: int | None = None
+    ensemble: dict[str, Num] | None = None
+    profile: dict[str, Any] | None = None
+    seed: int | None = None
+
+
 class ValidationDiagnosisPublic(_DiagnosisPart):
     """The validation experiments at the estimate (innovations: parameter uncertainty included)."""
 
@@ -86,6 +102,7 @@ class ValidationDiagnosisPublic(_DiagnosisPart):
     chi2_p_value: Num = None
     nrmse: dict[str, dict[str, Num]] | None = None
     residuals: dict[str, dict[str, list[Num]]] | None = None
+    uncertainty: ValidationUncertaintyPublic | None = None
 
 
 class BaselinePublic(_DiagnosisPart):

@@ -20,8 +20,8 @@ __all__ = [
     "Discrimination", "Estimate", "Experiment", "ExperimentList", "InputHistory", "InputsVersion", "Job",
     "MaxDifference", "Measurement", "MeasurementAck", "MeasurementList", "MeasurementRecord", "Model", "ModelChange",
     "ModelVersion", "ModelVersionList", "NewParameter", "ParameterEstimate", "Prediction", "RankingSettings",
-    "RunnerUp", "RunnerUpDesign", "SeriesTest", "SkippedCandidate", "Study", "ValidationDiagnosis", "VersionError",
-    "VersionParameter",
+    "RunnerUp", "RunnerUpDesign", "SeriesTest", "SkippedCandidate", "Study", "ValidationDiagnosis",
+    "ValidationUncertainty", "VersionError", "VersionParameter",
 ]
 
 Inputs = dict[str, list[list[float]]]
@@ -138,7 +138,8 @@ class Job(BaseResponse):
 
 class Estimate(BaseResponse):
     """The current estimate. ``status``: ``pending`` (none yet), ``ok``, ``insufficient_data`` or
-    ``failed`` (``error`` says why); ``revision``: the data revision it reflects.
+    ``failed`` (``error`` says why); ``revision``: the data revision it reflects. ``nrmse_total``:
+    Σ NRMSE over experiments × outputs (eq 24); ``nrmse_mean``: its mean per experiment × output.
 
     ``covariance_log10``: of log10 θ̂ (parameters × parameters, in the model's order); ``m_id``:
     ``{"matrix", "outputs", "parameters", "assumption"}``; ``exploration``: ``{"ran", "reason"}``;
@@ -155,6 +156,7 @@ class Estimate(BaseResponse):
     n_measurements: int | None = None
     degrees_of_freedom: int | None = None
     nrmse_total: float | None = None
+    nrmse_mean: float | None = None
     nrmse: dict[str, dict[str, float | None]] = Field(default_factory=dict)
     trajectories: Trajectories = Field(default_factory=dict)
     covariance_log10: list[list[float | None]] | None = None
@@ -224,12 +226,15 @@ class ModelChange(Model):
 
 
 class VersionError(BaseResponse):
-    """One estimate of a model version: Φ, AIC = Φ + 2p, BIC = Φ + p ln m (m fit measurements), NRMSE."""
+    """One estimate of a model version: Φ, AIC = Φ + 2p, BIC = Φ + p ln m (m fit measurements), NRMSE
+    (``nrmse_total`` the paper's sum over experiments × outputs, ``nrmse_mean`` its mean per
+    experiment × output: comparable across data revisions)."""
 
     revision: int
     status: str
     objective: float | None = None
     nrmse_total: float | None = None
+    nrmse_mean: float | None = None
     nrmse: dict[str, dict[str, float | None]] = Field(default_factory=dict)
     aic: float | None = None
     bic: float | None = None
@@ -322,6 +327,21 @@ class DiagnosisTests(_ItemAccess, BaseResponse):
     by_series: list[SeriesTest] | None = None
 
 
+class ValidationUncertainty(_ItemAccess, BaseResponse):
+    """How the parameter uncertainty entered the validation test: ``method`` linear | ensemble |
+    profile | none, ``reason``, the linear test beside it, the ensemble's or joint refit's record."""
+
+    method: str | None = None
+    reason: str | None = None
+    max_rse: float | None = None
+    linear_objective_adjusted: float | None = None
+    linear_chi2_p_value: float | None = None
+    linear_failures: int | None = None
+    ensemble: dict[str, float | None] | None = None
+    profile: dict[str, Any] | None = None
+    seed: int | None = None
+
+
 class ValidationDiagnosis(_ItemAccess, BaseResponse):
     """The validation experiments at the estimate (``objective_adjusted``: parameter uncertainty included)."""
 
@@ -331,6 +351,7 @@ class ValidationDiagnosis(_ItemAccess, BaseResponse):
     chi2_p_value: float | None = None
     nrmse: dict[str, dict[str, float | None]] | None = None
     residuals: dict[str, dict[str, list[float | None]]] | None = None
+    uncertainty: ValidationUncertainty | None = None
 
 
 class DiagnosisBaseline(_ItemAccess, BaseResponse):

@@ -52,6 +52,7 @@ CLIENT_MODEL: dict[str, type[BaseModel]] = {
     "SkippedCandidatePublic": _models.SkippedCandidate,  # a part of DiagnosticsPublic
     "StudyPublic": ig.Study,
     "ValidationDiagnosisPublic": _models.ValidationDiagnosis,  # a part of DiagnosticsPublic
+    "ValidationUncertaintyPublic": _models.ValidationUncertainty,  # a part of DiagnosticsPublic
     "VersionError": ig.VersionError,
     "VersionParameter": _models.VersionParameter,
 }

@@ -30,7 +30,9 @@ FAILURE = {"id", "kind", "data", "output", "experiments", "direction", "mean_res
            "n", "t_start", "t_end", "region", "condition", "text"}
 SERIES = {"experiment", "output", "n", "mean", "rms", "chi2", "runs", "runs_expected", "runs_z", "runs_p", "lag1",
           "durbin_watson"}
-VALIDATION = {"objective", "objective_adjusted", "n_measurements", "chi2_p_value", "nrmse", "residuals"}
+VALIDATION = {"objective", "objective_adjusted", "n_measurements", "chi2_p_value", "nrmse", "residuals", "uncertainty"}
+UNCERTAINTY = {"method", "reason", "max_rse", "linear_objective_adjusted", "linear_chi2_p_value", "linear_failures",
+               "ensemble", "profile", "seed"}
 CANDIDATE = {"effect", "target", "title", "rank", "significant", "nested", "delta_parameters", "objective",
              "delta_objective", "lr_statistic", "lr_p_value", "delta_aic", "delta_bic", "validation",
              "validation_delta_objective", "validation_nrmse_change", "nrmse_total", "nrmse_total_change",
@@ -74,6 +76,8 @@ def test_the_report_json_has_the_documented_keys_and_strict_json(report: dict[st
     assert set(report["tests"]) == {"by_output", "by_series"}
     assert all(set(s) == SERIES for s in report["tests"]["by_series"])
     assert set(report["validation"]) == VALIDATION
+    assert set(report["validation"]["uncertainty"]) == UNCERTAINTY
+    assert report["validation"]["uncertainty"]["method"] in ("linear", "ensemble", "profile", "none")
     assert set(report["baseline"]) == {"objective", "parameters", "nrmse_total", "n_eval"}
     assert set(report["settings"]) == {"n_starts", "max_nfev", "box_log10"}
     assert [c["effect"] for c in report["candidates"]] == ["haldane", "death"]
