@@ -3,13 +3,20 @@
 from __future__ import annotations
 
 import argparse
-import json
 import shlex
 import time
-from pathlib import Path
 from typing import Any
 
-from service.cli._common import Command, load_model, print_result
+from service.cli._common import (
+    Command,
+    check_counts,
+    check_files,
+    load_dataset_arg,
+    load_model,
+    load_noise,
+    print_result,
+    require,
+)
 
 __all__ = ["DIAGNOSE", "IDENTIFIABILITY"]
 
@@ -24,6 +31,9 @@ def _cmd_identifiability(args: argparse.Namespace) -> int:
     known: str | list[str] = raw
     if raw not in ("unknown", "known"):
         known = [s.strip() for s in raw.split(",") if s.strip()]
+        for name in known:
+            require(name in spec.state_names, "initial_conditions",
+                    f"{name!r} is not a state of the model (states: {', '.join(spec.state_names)})")
     t0 = time.perf_counter()
     result = structural_identifiability(
         spec.to_symbolic(), initial_conditions=known, rng=np.random.default_rng(args.seed)
@@ -50,7 +60,6 @@ def _cmd_identifiability(args: argparse.Namespace) -> int:
     return 0
 
 
-
 def _add_identifiability(sub: Any) -> argparse.ArgumentParser:
     p: argparse.ArgumentParser = sub.add_parser(
         "identifiability", help="structural identifiability matrix M_id of a model"
@@ -67,17 +76,17 @@ def _add_identifiability(sub: Any) -> argparse.ArgumentParser:
 
 
 def _cmd_diagnose(args: argparse.Namespace) -> int:
+    check_counts(args, (("nsim", 1), ("nref", 1)))
+    check_files(noise=args.noise, dataset=args.dataset)
     import numpy as np
 
     from igbt_core.discovery import fit_and_report
-    from igbt_core.estimation.noise import NoiseModel
-    from igbt_core.study.dataset import load_dataset
 
     from ..diagnoses import improvement_json
 
+    noise = load_noise(args.noise)
+    ds = load_dataset_arg(args.dataset)
     spec = load_model(args.model)
-    ds = load_dataset(args.dataset)
-    noise = NoiseModel.from_dict(json.loads(Path(args.noise).read_text())) if args.noise else NoiseModel.case_study()
     report = improvement_json(fit_and_report(
         spec,
         ds.experiments,
@@ -106,7 +115,6 @@ def _cmd_diagnose(args: argparse.Namespace) -> int:
 
     print_result(report, args.json, human)
     return 0
-
 
 
 def _link_design_command(report: dict[str, Any], args: argparse.Namespace) -> dict[str, Any]:

@@ -4,11 +4,12 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
-from service.cli._common import Command, print_result
+from service.cli._common import CliError, Command, add_deferred, argument, load_dataset_arg, print_result, require
 
 __all__ = ["ADMIN", "DEMO", "REPLAY", "SERVE", "WORKER"]
 
@@ -23,52 +24,84 @@ def _settings(args: argparse.Namespace, **extra: Any) -> Any:
         if getattr(args, name, None) is not None:
             values[name] = getattr(args, name)
     values.update(extra)
-    return Settings(**values)
+    with argument(""):
+        return Settings(**values)
+
+
+@contextmanager
+def _database() -> Iterator[None]:
+    """A database URL SQLAlchemy cannot parse, load or open is the ``database`` argument at fault."""
+    from sqlalchemy.exc import ArgumentError, NoSuchModuleError, OperationalError
+
+    try:
+        yield
+    except (ArgumentError, NoSuchModuleError, OperationalError) as exc:
+        text = str(getattr(exc, "orig", None) or exc).strip().splitlines()
+        raise CliError("database", text[0] if text else type(exc).__name__) from None
 
 
 def _cmd_serve(args: argparse.Namespace) -> int:
-    from service.main import run_server
     from service.settings import is_loopback
 
-    if args.no_auth and not is_loopback(args.host or "127.0.0.1"):
-        print(
-            f"igbt: error: --no-auth is refused unless --host is a loopback address (got {args.host})", file=sys.stderr
-        )
-        return 2
+    require(not args.no_auth or is_loopback(args.host or "127.0.0.1"), "no_auth",
+            f"refused unless --host is a loopback address (got {args.host})")
+    settings = _settings(args, **_serve_extra(args))
+    from service.main import run_server
+
+    run_server(settings)
+    return 0
+
+
+def _serve_extra(args: argparse.Namespace) -> dict[str, Any]:
     extra: dict[str, Any] = {"no_auth": args.no_auth}
     if args.no_worker:
         extra["inprocess_worker"] = False
-    run_server(_settings(args, **extra))
-    return 0
+    return extra
 
 
 def _cmd_worker(args: argparse.Namespace) -> int:
     from service.worker import run_worker
 
-    run_worker(_settings(args))
+    settings = _settings(args)
+    with _database():
+        run_worker(settings)
     return 0
 
 
 def _cmd_admin(args: argparse.Namespace) -> int:
-    from service.admin import create_key, create_study
-
     settings = _settings(args)
     if args.action == "create-study":
-        config: Any = None
-        if args.config:
-            path = Path(args.config)
-            config = json.loads(path.read_text() if path.exists() else args.config)
-        study_id = create_study(settings, args.name, config)
-        print_result({"study_id": study_id, "name": args.name}, args.json, lambda d: d["study_id"])
-        return 0
-    secret = create_key(settings, args.study, args.role, args.label or "")
+        return _create_study(args, settings)
+    require(bool(args.study), "study", "required with create-key (the study id)")
+    from service.admin import create_key
+
+    with _database():
+        secret = create_key(settings, args.study, args.role, args.label or "")
     print_result({"study_id": args.study, "role": args.role, "secret": secret}, args.json, lambda d: d["secret"])
+    return 0
+
+
+def _create_study(args: argparse.Namespace, settings: Any) -> int:
+    raw: Any = None
+    if args.config:  # parsed before the service (numba, sympy) is imported: a typo fails at once
+        path = Path(args.config)
+        with argument("config"):
+            raw = json.loads(path.read_text() if path.exists() else args.config)
+    from service.admin import create_study, resolve_config
+
+    with argument("config"):
+        config = None if raw is None else resolve_config(settings, raw)
+    with _database():
+        study_id = create_study(settings, args.name, config)
+    print_result({"study_id": study_id, "name": args.name}, args.json, lambda d: d["study_id"])
     return 0
 
 
 def _cmd_demo(args: argparse.Namespace) -> int:
     from service.demo import run_demo
 
+    if args.dataset:
+        load_dataset_arg(args.dataset)  # bad input before the service starts
     return run_demo(
         port=args.port,
         database=args.database,
@@ -108,18 +141,23 @@ def _add_admin(sub: Any) -> argparse.ArgumentParser:
 
 
 def _add_replay(sub: Any) -> argparse.ArgumentParser:
-    import igbt_client.replay as replay
-
     p: argparse.ArgumentParser = sub.add_parser(
         "replay", help="stream a dataset directory into a running service in accelerated time"
     )
-    replay.add_arguments(p)
+    add_deferred(p, _replay_arguments)  # the client (httpx, pydantic) only when replay is used
     return p
+
+
+def _replay_arguments(p: argparse.ArgumentParser) -> None:
+    import igbt_client.replay as replay
+
+    replay.add_arguments(p)
 
 
 def _cmd_replay(args: argparse.Namespace) -> int:
     import igbt_client.replay as replay
 
+    require(Path(args.directory).is_dir(), "directory", f"no such directory: {args.directory}")
     return int(replay.run(args))
 
 

@@ -8,7 +8,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from service.cli._common import Command, print_result
+from service.cli._common import Command, argument, check_counts, print_result, require
 
 __all__ = ["CASESTUDY", "FIT", "REPRODUCE", "nrmse_case_study"]
 
@@ -95,6 +95,7 @@ def _cmd_casestudy(args: argparse.Namespace) -> int:
 
 
 def _cmd_fit(args: argparse.Namespace) -> int:
+    check_counts(args, (("nsim", 0), ("nref", 1), ("budget", 1)))
     import numpy as np
 
     from igbt_core.estimation.methods import identify, preset
@@ -110,7 +111,8 @@ def _cmd_fit(args: argparse.Namespace) -> int:
         overrides["budget"] = args.budget
     if args.solver:
         overrides["solver"] = args.solver
-    cfg = preset(args.method, **overrides)
+    with argument("nsim"):  # the remaining refusal of a method's settings: tightening needs n_sim ≥ 1
+        cfg = preset(args.method, **overrides)
     if args.m_id == "table3":
         m_id = cs.case_study().m_id_table3
     else:
@@ -169,8 +171,14 @@ def _scheduler_arg(value: str) -> str:
 
 
 def _cmd_reproduce(args: argparse.Namespace) -> int:
+    check_counts(args, (("runs", 1), ("workers", 1), ("seed0", 0)))
+    from igbt_core.estimation.methods import preset
     from igbt_core.study.reproduce import reproduce
 
+    for method in args.methods.split(","):
+        with argument("methods"):
+            require(bool(method.strip()), "", f"an empty method name in {args.methods!r}")
+            preset(method)
     summary = reproduce(
         args.out,
         runs=args.runs,
