@@ -65,6 +65,7 @@ def estimate_body(est: Estimate) -> dict[str, Any]:
         "n_measurements": est.n_measurements,
         "degrees_of_freedom": est.degrees_of_freedom,
         "nrmse_total": _num(est.nrmse_total),
+        "nrmse_mean": _num(est.nrmse_mean),
         "nrmse": {e: {o: _num(v) for o, v in row.items()} for e, row in est.nrmse.items()},
         "trajectories": {e: trajectory_json(t) for e, t in est.trajectories.items()},
         "covariance_log10": None if cov is None else [_nums(row) for row in cov],

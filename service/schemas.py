@@ -273,6 +273,7 @@ class EstimatePublic(BaseModel):
                                    "practically_identifiable": True, "log10_sd": 0.04, "prior_bounds": [0.001, 1.0],
                                    "tightened_bounds": [0.05, 0.2], "identifiable_from": ["c_S", "c_X"]}},
         "objective": 41.2, "n_measurements": 36, "degrees_of_freedom": 28, "nrmse_total": 1.31,
+        "nrmse_mean": 0.437,
         "nrmse": {"AV1": {"c_S": 0.4, "c_X": 0.5, "c_P": 0.41}},
         "trajectories": {"AV1": {"t": [0.0, 1.0], "c_S": [27.0, 26.1], "c_S_lo": [26.5, 25.6], "c_S_hi": [27.5, 26.6]}},
         "covariance_log10": [[0.0016]],
@@ -298,7 +299,10 @@ class EstimatePublic(BaseModel):
     objective: float | None = Field(default=None, description="Φ_PI (eq 3) at the estimate")
     n_measurements: int | None = Field(default=None, description="fit measurements used")
     degrees_of_freedom: int | None = Field(default=None, description="n_measurements − number of parameters")
-    nrmse_total: float | None = None
+    nrmse_total: float | None = Field(default=None, description=(
+        "NRMSE_total (eq 24): Σ NRMSE over experiments × outputs; grows when an experiment is added"))
+    nrmse_mean: float | None = Field(default=None, description=(
+        "mean NRMSE per experiment × output (nrmse_total / finite entries): comparable across revisions"))
     nrmse: dict[str, dict[str, float | None]] = Field(default_factory=dict,
                                                       description="NRMSE (eq 23) per experiment and output")
     trajectories: dict[str, dict[str, list[float | None]]] = Field(
@@ -418,7 +422,9 @@ class VersionError(BaseModel):
     revision: int
     status: str
     objective: float | None
-    nrmse_total: float | None
+    nrmse_total: float | None = Field(description="Σ NRMSE over experiments × outputs (eq 24)")
+    nrmse_mean: float | None = Field(None, description="mean NRMSE per experiment × output: comparable across "
+                                                       "revisions (nrmse_total jumps when an experiment is added)")
     nrmse: dict[str, dict[str, float | None]] = Field(default_factory=dict)
     aic: float | None = None
     bic: float | None = None
@@ -450,15 +456,15 @@ class ModelVersionsPublic(BaseModel):
     model_config = ConfigDict(json_schema_extra={"examples": [{"count": 2, "data": [{
         "version": 1, "content_hash": "3f2a9c0d1e2b3a4c", "parent_version": None, "note": "initial",
         "created_at": "2024-06-01T08:00:00Z", "current": False, "effects": [], "n_parameters": 8,
-        "errors": [{"revision": 60, "status": "ok", "objective": 122.3, "nrmse_total": 3.70,
+        "errors": [{"revision": 60, "status": "ok", "objective": 122.3, "nrmse_total": 3.70, "nrmse_mean": 0.411,
                     "nrmse": {"AV1": {"c_S": 0.151, "c_X": 0.169, "c_P": 1.033}}, "aic": 138.3, "bic": 158.8,
                     "n_parameters": 8, "n_measurements": 96}],
         "estimate_revision": 60, "parameters": {"mu_maxX": {"value": 0.094, "ci95": [0.08, 0.11]}}}, {
         "version": 2, "content_hash": "9b1e7c2d4a5f6e01", "parent_version": 1,
         "note": "haldane(r_X): Haldane substrate inhibition", "created_at": "2024-06-02T10:00:00Z", "current": True,
         "effects": ["haldane(r_X)"], "n_parameters": 9,
-        "errors": [{"revision": 61, "status": "ok", "objective": 84.6, "nrmse_total": 3.36, "nrmse": {},
-                    "aic": 102.6, "bic": 125.7, "n_parameters": 9, "n_measurements": 96}],
+        "errors": [{"revision": 61, "status": "ok", "objective": 84.6, "nrmse_total": 3.36, "nrmse_mean": 0.373,
+                    "nrmse": {}, "aic": 102.6, "bic": 125.7, "n_parameters": 9, "n_measurements": 96}],
         "estimate_revision": 61, "parameters": {"K_ISX": {"value": 3.3, "ci95": [0.1, 100.0]}}}]}]})
 
     data: list[ModelVersionPublic]

@@ -248,11 +248,11 @@ def add_model_version(session: Session, study: Study, spec: dict[str, Any], cont
     return mv
 
 
-_HISTORY_FIELDS = ("objective", "nrmse_total", "nrmse", "n_measurements")
+_HISTORY_FIELDS = ("objective", "nrmse_total", "nrmse_mean", "nrmse", "n_measurements")
 
 
 def error_history(session: Session, study_id: str) -> dict[int, list[tuple[int, str, dict[str, Any]]]]:
-    """``{model_version: [(revision, status, {objective, nrmse_total, nrmse, n_measurements}), …]}``
+    """``{model_version: [(revision, status, {objective, nrmse_total, nrmse_mean, nrmse, n_measurements}), …]}``
     ordered by revision. Reads only these fields of the estimate bodies (not the trajectories)."""
     cols = [Estimate.body[f] for f in _HISTORY_FIELDS]
     out: dict[int, list[tuple[int, str, dict[str, Any]]]] = {}

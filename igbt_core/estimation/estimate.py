@@ -118,7 +118,8 @@ class Estimate:
 
     ``objective`` is Φ_PI (eq 3) at the estimate; ``nrmse`` NRMSE (eq 23) per experiment and
     output on the measured points (NaN where undefined), ``nrmse_total`` their sum over finite
-    entries; ``trajectories`` every experiment (validation ones included) on its dense grid;
+    entries (eq 24) and ``nrmse_mean`` their mean (comparable when experiments are added);
+    ``trajectories`` every experiment (validation ones included) on its dense grid;
     ``covariance_log10`` (p, p) of log10 θ̂ from the Fisher information; ``timings`` seconds per
     stage; ``seed`` the study's seed. Without fit data nothing is fitted: ``objective``,
     ``exploration`` and ``covariance_log10`` are ``None`` and ``message`` says why."""
@@ -141,6 +142,7 @@ class Estimate:
     screening_interpolated: bool | None
     message: str | None = None
     state_rebuilt: StateRebuilt | None = None
+    nrmse_mean: float | None = None
 
     def log10_values(self) -> np.ndarray | None:
         """log10 θ̂ in the model's parameter order (p,), or ``None`` when nothing was fitted."""

@@ -1,6 +1,7 @@
 """Performance metrics of the evaluation protocol (paper Sec. III.A, eqs 23-26).
 
-* prediction error: :func:`nrmse` (eq 23), :func:`nrmse_table`, :func:`nrmse_total` (eq 24);
+* prediction error: :func:`nrmse` (eq 23), :func:`nrmse_table`, :func:`nrmse_total` (eq 24) and
+  :func:`nrmse_mean` (its mean per experiment × output, comparable when experiments are added);
 * parameter error: :func:`relative_parameter_error` (eq 25), :func:`mean_relative_error` (eq 26);
 * Monte-Carlo summaries: :func:`median_iqr`, :func:`objective_gap`, :func:`success_fraction`.
 
@@ -21,6 +22,7 @@ __all__ = [
     "mean_relative_error",
     "median_iqr",
     "nrmse",
+    "nrmse_mean",
     "nrmse_table",
     "nrmse_total",
     "objective_gap",
@@ -111,6 +113,17 @@ def nrmse_total(
                 continue
             total += v
     return total
+
+
+def nrmse_mean(table: Mapping[str, Mapping[str, float | None]]) -> float | None:
+    """The mean NRMSE per experiment × output: the sum of eq 24 over the table's finite entries
+    divided by their number. NRMSE_total grows with every experiment and output added, even when the
+    model fits as well; this mean stays comparable across data revisions. Entries that are NaN,
+    ±inf or ``None`` (a stored table's ``null``: fewer than two measured points) do not count.
+    ``None`` when no entry is finite."""
+    values = [float(v) for row in table.values() for v in row.values()
+              if isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)]
+    return math.fsum(values) / len(values) if values else None
 
 
 def _check_theta_pair(theta_hat: ArrayLike, theta_ref: ArrayLike) -> tuple[FloatArray, FloatArray]:

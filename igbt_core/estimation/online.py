@@ -41,6 +41,7 @@ from igbt_core.estimation.estimate import (
     StateRebuilt,
     Trajectory,
 )
+from igbt_core.estimation.metrics import nrmse_mean
 from igbt_core.estimation.problem import Measurement, Problem
 from igbt_core.estimation.refinement import LocalRun, Tracker, lhs_starts, local_refine
 from igbt_core.estimation.sampling import latin_hypercube_log10
@@ -387,6 +388,7 @@ def reidentify(
         n_measurements=n_data,
         degrees_of_freedom=n_data - n_par,
         nrmse_total=nrmse_sum(summary.nrmse),
+        nrmse_mean=nrmse_mean(summary.nrmse),
         nrmse=summary.nrmse,
         trajectories=summary.trajectories,
         covariance_log10=summary.covariance_log10,

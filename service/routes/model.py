@@ -11,6 +11,7 @@ from fastapi import APIRouter, Path, Request, Response, status
 from sqlalchemy.orm import Session
 
 from igbt_core.discovery import EFFECTS, apply_request
+from igbt_core.estimation.metrics import nrmse_mean
 from igbt_core.models import ModelSpec, SpecError
 from igbt_core.models.schema import model_json_schema
 
@@ -115,8 +116,10 @@ def _error(revision: int, st: str, fields: dict[str, Any], p: int | None) -> Ver
     nrmse_raw = fields.get("nrmse")
     nrmse = ({str(e): {str(o): _num(v) for o, v in row.items()} for e, row in nrmse_raw.items()
               if isinstance(row, dict)} if isinstance(nrmse_raw, dict) else {})
+    mean = _num(fields.get("nrmse_mean"))  # an estimate stored before it was served: the core's mean of its table
     return VersionError(
-        revision=revision, status=st, objective=phi, nrmse_total=_num(fields.get("nrmse_total")), nrmse=nrmse,
+        revision=revision, status=st, objective=phi, nrmse_total=_num(fields.get("nrmse_total")),
+        nrmse_mean=mean if mean is not None or fields.get("nrmse_total") is None else nrmse_mean(nrmse), nrmse=nrmse,
         aic=phi + 2 * p if phi is not None and p is not None else None,
         bic=phi + p * math.log(m) if phi is not None and p is not None and m is not None else None,
         n_parameters=p, n_measurements=m)

@@ -9,6 +9,7 @@ from igbt_core.estimation.metrics import (
     mean_relative_error,
     median_iqr,
     nrmse,
+    nrmse_mean,
     nrmse_table,
     nrmse_total,
     objective_gap,
@@ -84,6 +85,31 @@ def test_nrmse_table_missing_prediction_and_nan_policy() -> None:
     assert math.isnan(table["AV1"]["c_P"])
     assert math.isnan(nrmse_total(table))
     assert nrmse_total(table, omit_nan=True) == 0.0
+
+
+def test_nrmse_mean_is_comparable_when_an_experiment_is_added() -> None:
+    """The mean per experiment × output: the same fit quality on one more experiment leaves it
+    unchanged, while the paper's sum jumps (what the error-history chart showed as 7.7 → 10.9)."""
+    rng = np.random.default_rng(3)
+    y = {e: np.sin(np.linspace(0, 3, 12)) + 2 for e in ("AV1", "AV2", "CV")}
+    noisy = {e: v + 0.1 * rng.standard_normal(v.shape) for e, v in y.items()}
+    table = nrmse_table({e: {"c_S": y[e]} for e in y}, {e: {"c_S": noisy[e]} for e in y})
+    first = {e: table[e] for e in ("AV1", "AV2")}
+    values = [table[e]["c_S"] for e in ("AV1", "AV2")]
+    assert nrmse_mean(first) == pytest.approx(sum(values) / 2) == pytest.approx(nrmse_total(first) / 2)
+    mean = nrmse_mean(first)
+    assert mean is not None
+    added = {**first, "CV": {"c_S": mean}}  # a new experiment fitted exactly as well
+    assert nrmse_mean(added) == pytest.approx(nrmse_mean(first))
+    assert nrmse_total(added) == pytest.approx(1.5 * nrmse_total(first))
+
+
+def test_nrmse_mean_skips_undefined_entries() -> None:
+    table: dict[str, dict[str, float | None]] = {"AV1": {"c_S": 0.2, "c_X": math.nan, "c_P": None},
+                                                 "AV2": {"c_S": 0.4, "c_X": math.inf}}
+    assert nrmse_mean(table) == pytest.approx(0.3)  # NaN, inf and a stored null do not count
+    assert nrmse_mean({"AV1": {"c_S": math.nan}}) is None
+    assert nrmse_mean({}) is None
 
 
 def test_nrmse_table_error_names_experiment_and_output() -> None:
