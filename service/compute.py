@@ -15,19 +15,20 @@ import json
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from igbt_core.errors import ConfigError, SpecError
-from igbt_core.estimation import online
 from igbt_core.estimation.config import StudyConfig
 from igbt_core.estimation.noise import NoiseModel
-from igbt_core.estimation.problem import Measurement
 from igbt_core.models import ModelSpec, get_builtin
-from igbt_core.simulate import Experiment
 
 from .executor import ComputeExecutor
+
+if TYPE_CHECKING:  # the job inputs' types; importing them at run time would load the integrator (numba)
+    from igbt_core.estimation.problem import Measurement
+    from igbt_core.simulate import Experiment
 
 __all__ = [
     "INITIAL_MODEL_VERSION", "ComputeExecutor", "DesignInput", "DiagnoseInput", "JobInput", "PredictInput",
@@ -232,6 +233,8 @@ def run_reidentify(job: ReidentifyInput, *, distributed: Any = None) -> tuple[di
     new ``OnlineState`` bytes. A stored state that cannot be read is rebuilt: screening starts
     afresh and the estimate's ``state_rebuilt`` says why.
     """
+    from igbt_core.estimation import online  # the integrator and numba: only where a job computes
+
     from .estimates import estimate_body
 
     prev = online.OnlineState.load(job.state)
@@ -273,6 +276,8 @@ def run_predict(job: PredictInput) -> dict[str, Any]:
     from .estimates import trajectory_json
 
     t_grid = None if job.t_grid is None else list(job.t_grid)
+    from igbt_core.estimation import online
+
     return trajectory_json(online.predict(job.config, job.parameters, job.covariance_log10, job.experiment, t_grid))
 
 
