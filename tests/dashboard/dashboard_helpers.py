@@ -102,6 +102,67 @@ def start_stack(tmp: Path) -> Iterator[Stack]:
         server.stop()
 
 
+# a plant with hidden Pirt maintenance in two substrate-limited fed-batches: maintenance(m_S) and death(m_X)
+# explain the data nearly equally (docs/model-improvement.md §6), so the diagnosis has a near-equivalent
+# runner-up and queues the discrimination design of the pair
+MAINTENANCE_PLANT = {"Y_SX": 5.0, "mu_maxX": 0.2, "K_SX": 6.0, "K_PX": 0.1, "Y_SP": 1.0, "mu_maxP": 0.01,
+                     "k_m": 1.0, "k_i": 0.5, "m_s": 0.05}
+MAINTENANCE_RUNS = (("F1", 2.0, 2.0, 0.003, "fit"), ("F2", 2.0, 1.0, 0.002, "fit"), ("V1", 2.0, 3.0, 0.004, "validate"))
+
+
+def maintenance_data(seed: int) -> tuple[list[dict[str, Any]], dict[str, list[dict[str, Any]]]]:
+    """Experiment bodies and noisy measurements (Table II noise, ``seed``) of the maintenance plant."""
+    import numpy as np
+
+    from igbt_core.discovery import EFFECTS
+    from igbt_core.estimation.noise import NoiseModel
+    from igbt_core.models import fedbatch
+    from igbt_core.simulate import Experiment, simulate
+    from igbt_core.simulate.initial_states import extend_experiments
+
+    plant = EFFECTS["maintenance"].apply(fedbatch(), "m_S")
+    exps = [Experiment(name, {"c_S": c_s, "c_X": c_x, "c_P": 0.0, "V": 1.0}, 100.0,
+                       tuple(float(t) for t in np.arange(5.0, 100.0 + 1e-9, 5.0)), inputs={"u_S": [[0.0, 100.0, u]]},
+                       role=role) for name, c_s, c_x, u, role in MAINTENANCE_RUNS]
+    res = simulate(plant, np.array([MAINTENANCE_PLANT[n] for n in plant.parameter_names]),
+                   extend_experiments(plant, exps))
+    rng = np.random.default_rng(seed)
+    bodies, rows = [], {}
+    for e, exp in enumerate(exps):
+        body = exp.to_json()
+        body.pop("t_out")
+        bodies.append(body)
+        tr = res.trajectory(0, e)
+        noisy = NoiseModel.case_study().sample({o: tr[o] for o in OUTPUTS}, rng)
+        rows[exp.id] = [{"t": float(t), "output": o, "value": max(float(v), 0.0)}
+                        for i, t in enumerate(tr["t"]) for o, v in ((o, noisy[o][i]) for o in OUTPUTS)]
+    return bodies, rows
+
+
+def start_maintenance_stack(tmp: Path, seed: int = 1) -> Iterator[Stack]:
+    """A study of the fedbatch model on the maintenance plant's F1, F2 (fit) and V1 (validation), an
+    estimate after each experiment's data."""
+    database_url = f"sqlite:///{tmp}/igbt.db"
+    settings = Settings(database_url=database_url)
+    study = create_study(settings, "maintenance", CONFIG)
+    write_key, read_key = create_key(settings, study, "write"), create_key(settings, study, "read")
+    env = service_env(database_url, IGBT_COMPUTE_ISOLATION="thread", IGBT_WORKER_POLL_SECONDS="0.1")
+    server = Server(env, tmp / "server.log").start()
+    client = Client(server.url, write_key, timeout=120.0)
+    try:
+        stack = Stack(server, write_key, read_key, client)
+        bodies, rows = maintenance_data(seed)
+        for body in bodies:  # one experiment after the other, each with its estimate: the error history
+            client.experiments.create(body)
+            stack.post(body["id"], rows[body["id"]])
+            estimate = client.estimate.wait(stack.revision, timeout=180.0)
+            assert estimate.status == "ok", (estimate.status, estimate.error)
+        yield stack
+    finally:
+        client.close()
+        server.stop()
+
+
 def launch(playwright: Any, profile: Path) -> Any:
     """Debian's Chromium, headless, with a fresh user-data-dir; a context with a desktop viewport."""
     return playwright.chromium.launch_persistent_context(
@@ -142,16 +203,17 @@ def traces(page: Any, div_id: str, kind: str) -> list[dict[str, Any]]:
     return page.evaluate(JS_TRACES, [div_id, kind]) or []
 
 
-def open_dashboard(page: Any, url: str, key: str | None) -> None:
+def open_dashboard(page: Any, url: str, key: str | None, experiment: str = "AV1") -> None:
+    """Open the page (typing the key in) and wait until ``experiment``'s c_X plot has a prediction."""
     page.goto(url + "/")
     if key is not None:
         page.wait_for_selector("#key-input", state="visible")
         page.fill("#key-input", key)
         page.click("#key-submit")
     page.wait_for_function(
-        """() => { const d = document.getElementById('fit-AV1-c_X');
-                   return d && d.data && d.data.some((t) => t.meta && t.meta.kind === 'prediction'); }""",
-        timeout=60_000)
+        """(id) => { const d = document.getElementById(id);
+                     return d && d.data && d.data.some((t) => t.meta && t.meta.kind === 'prediction'); }""",
+        arg=f"fit-{experiment}-c_X", timeout=60_000)
 
 
 def shot(page: Any, name: str, full_page: bool = True) -> Path:

@@ -194,6 +194,16 @@ def test_add_effect_new_version_with_lower_error(writer_page: tuple[Any, PageLog
                                       return !s.includes('Diagnostics:') && !s.includes('being computed'); }""",
                            timeout=240_000)
     buttons = page.locator("button[data-action='add-effect']")
+    if buttons.count():  # the badges are the API's "significant", never a p-value rule of the page's own
+        diag = httpx.get(f"{stack.url}/diagnostics", headers={"Authorization": f"Bearer {stack.read_key}"}).json()
+        rows = page.locator("#candidates-table tbody tr")
+        assert rows.count() == len(diag["candidates"])
+        for i, c in enumerate(diag["candidates"]):
+            assert rows.nth(i).get_attribute("data-effect") == c["effect"]
+            assert (rows.nth(i).locator(".tag.sig").count() == 1) == (c["significant"] is True), c
+        low_p = [(c["effect"], c["target"], c["lr_p_value"]) for c in diag["candidates"]
+                 if not c["significant"] and c["lr_p_value"] is not None and c["lr_p_value"] < 0.01]
+        print(f"not significant by the API although p < 0.01 (no badge): {low_p}")
     if buttons.count():  # the best-ranked candidate from GET /diagnostics
         effect = buttons.first.get_attribute("data-effect")
         buttons.first.click()

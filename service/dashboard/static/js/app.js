@@ -2,9 +2,11 @@
 // the next experiment, live from the key-scoped API.
 import { ApiError, api, auth, describe } from './api.js';
 import { DesignPanel } from './design.js';
+import { failuresOf, renderCandidates as drawCandidates, renderDiagSummary as drawDiagSummary, renderVerdict } from './diagnosis.js';
+import { renderEstimate as drawEstimate, latestOk, renderVersions as drawVersions } from './estimate.js';
 import { Follower } from './live.js';
-import { draw, errorsFigure, fitFigure, inputFigure, paramsFigure, residFigure } from './plots.js';
-import { colorOf, el, fmt, fmtRange, interp, sigmaOf, single, steps } from './util.js';
+import { draw, errorsFigure, fitFigure, inputFigure, residFigure } from './plots.js';
+import { colorOf, el, fmt, interp, sigmaOf, single, steps } from './util.js';
 
 const $ = (id) => document.getElementById(id);
 const sleep = (ms) => new Promise((resolve) => setTimeout(resolve, ms));
@@ -242,7 +244,7 @@ async function runQueue() {
       renderFit();
       renderResiduals();
       if (d.data) designs.renderForm();
-      if (d.estimate || d.model) renderEstimate();
+      if (d.estimate || d.model) drawEstimate(S.estimate, S.latest, S.model);
     }
   } finally { running = false; }
 }
@@ -399,21 +401,6 @@ function renderFit() {
 }
 
 // ------------------------------------------------------------------------------------- residuals
-function failuresOf(expId) {
-  const d = S.diagnostics.body;
-  if (!d || !Array.isArray(d.failures)) return [];
-  return d.failures.filter((f) => f.experiment === expId || (Array.isArray(f.experiments) && f.experiments.includes(expId)))
-    .map((f) => {
-      const w = Array.isArray(f.window) ? f.window : [f.t_start, f.t_end];
-      const mean = f.mean_sigma ?? f.mean_residual;
-      const label = [f.output, f.direction || (typeof mean === 'number' ? `${mean > 0 ? '+' : ''}${fmt(mean, 2)} σ` : ''),
-                     f.kind === 'region' ? '(region)' : '']
-        .filter(Boolean).join(' ');
-      return { t_start: w[0], t_end: w[1], label, description: f.description || f.message || f.text || label };
-    })
-    .filter((f) => typeof f.t_start === 'number' && typeof f.t_end === 'number');
-}
-
 function residualSeries(x, outputs) {
   const diag = S.diagnostics.body && S.diagnostics.body.residuals ? S.diagnostics.body.residuals[x.id] : null;
   const traj = S.estimate && S.estimate.trajectories ? S.estimate.trajectories[x.id] : null;
@@ -452,7 +439,7 @@ function renderResiduals() {
       residNodes.set(x.id, div);
     }
     const series = residualSeries(x, outputs);
-    const failures = failuresOf(x.id);
+    const failures = failuresOf(S.diagnostics.body, x.id);
     const traj = S.estimate && S.estimate.trajectories ? S.estimate.trajectories[x.id] : null;
     const tEnd = traj && traj.t && traj.t.length ? Math.max(x.t_end, traj.t[traj.t.length - 1]) : x.t_end;
     draw(div, residFigure({ exp: x.id, series, failures, tLatest: x.t_latest, t0: x.t0, tEnd,
@@ -463,99 +450,8 @@ function renderResiduals() {
 }
 
 function renderDiagSummary() {
-  const box = $('diag-summary');
-  const d = S.diagnostics;
-  const note = el('p', { class: 'muted' }, 'Residuals are (y − ŷ)/σ at the measurements; dashed lines at ±2. '
-    + 'Red windows: where the diagnostics locate a systematic failure.');
-  if (d.state === 'loading') {
-    box.replaceChildren(el('p', {}, diagWanted ? 'Diagnostics: waiting for the estimate to catch up with the data…'
-      : 'Diagnostics: loading…'), note);
-    return;
-  }
-  if (d.state === 'missing' || d.state === 'error') {
-    const head = d.state === 'missing' ? 'Diagnostics not available yet' : 'Diagnostics failed';
-    box.replaceChildren(
-      el('p', {}, el('strong', {}, head), ` (GET /diagnostics → ${describe(d.error)}).`),
-      el('p', { class: 'muted' }, 'The residuals below are computed in the browser from the estimate\'s dense trajectories '
-        + '(interpolated at the measurement times) and the measurements\' σ.'),
-      note);
-    return;
-  }
-  const b = d.body || {};
-  const parts = [];
-  if (d.state === 'pending') {
-    parts.push(el('p', { id: 'diag-pending' }, 'Diagnostics are being computed… ', el('span', { class: 'muted' }, b.message || '')));
-  } else if (b.status === 'failed') {
-    parts.push(el('p', { class: 'bad' }, `The diagnosis failed: ${b.error || 'unknown error'}`));
-  }
-  if (typeof b.adequate === 'boolean') {
-    parts.push(el('p', { id: 'adequacy' }, el('span', { class: b.adequate ? 'good' : 'bad' },
-                                               b.adequate ? '✓ the model is adequate' : '✗ the model is not adequate'),
-                  typeof b.revision === 'number' ? ` (diagnosis of estimate r${b.revision}, model v${b.model_version})` : '',
-                  b.stale ? ' — newer data have arrived since' : ''));
-  }
-  if (b.summary) parts.push(el('p', { class: 'summary', id: 'diag-text' }, b.summary));
-  const fails = Array.isArray(b.failures) ? b.failures : [];
-  if (fails.length) {
-    parts.push(el('ul', { class: 'failures', id: 'failure-list' }, fails.map((f) => {
-      const exps = f.experiment || (Array.isArray(f.experiments) ? f.experiments.join(', ') : '');
-      const w = Array.isArray(f.window) ? f.window : [f.t_start, f.t_end];
-      const mean = f.mean_sigma ?? f.mean_residual;
-      const head = [exps, f.output, typeof w[0] === 'number' ? `t = ${fmt(w[0])}–${fmt(w[1])} h` : null,
-                    typeof mean === 'number' ? `mean ${fmt(mean, 2)} σ` : null].filter(Boolean).join(' · ');
-      return el('li', {}, el('strong', {}, head), head ? ': ' : '', f.description || f.message || f.text || '');
-    })));
-  }
-  parts.push(note);
-  box.replaceChildren(...parts);
-}
-
-// -------------------------------------------------------------------------------------- estimate
-function renderEstimate() {
-  const e = S.estimate;
-  const meta = $('estimate-meta');
-  if (!e) {
-    meta.textContent = S.latest ? `No estimate to show yet (${S.latest.status}).` : 'loading…';
-    $('params-table').replaceChildren(el('caption', {}, 'Parameters'));
-    $('mid-table').replaceChildren();
-    return;
-  }
-  const took = e.timings && typeof e.timings.total_s === 'number' ? `computed in ${fmt(e.timings.total_s, 2)} s` : null;
-  meta.textContent = [`estimate r${e.revision} (${e.status})`, `model v${e.model_version}`, `Φ = ${fmt(e.objective, 4)}`,
-                      `NRMSE = ${fmt(e.nrmse_total)}`,
-                      typeof e.n_measurements === 'number' ? `${e.n_measurements} measurements` : null, took,
-                      e.created_at ? `at ${new Date(e.created_at).toLocaleString()}` : null].filter(Boolean).join(' · ');
-  const params = e.parameters || {};
-  const units = {};
-  ((S.model && S.model.spec && S.model.spec.parameters) || []).forEach((p) => { units[p.name] = p.unit || ''; });
-  const head = el('thead', {}, el('tr', {}, ['parameter', 'estimate', '95 % CI', 'prior box', 'tightened box',
-                                             'from outputs', 'practical'].map((h) => el('th', { scope: 'col' }, h))));
-  const rows = Object.entries(params).map(([name, p]) => el('tr', {},
-    el('th', { scope: 'row' }, name, units[name] ? el('span', { class: 'unit' }, ` ${units[name]}`) : null),
-    el('td', {}, fmt(p.value, 4)),
-    el('td', {}, fmtRange(p.ci95), p.ci95_clipped_to_prior ? el('span', { class: 'unit', title: 'clipped to the prior box' }, ' *') : null),
-    el('td', {}, fmtRange(p.prior_bounds)),
-    el('td', {}, fmtRange(p.tightened_bounds)),
-    el('td', {}, (p.identifiable_from || []).join(', ') || '—'),
-    el('td', {}, p.practically_identifiable == null ? '—' : (p.practically_identifiable ? 'yes' : 'no'))));
-  $('params-table').replaceChildren(el('caption', {}, `Parameters (estimate r${e.revision}, model v${e.model_version}; `
-                                                       + '* = CI clipped to the prior box)'), head, el('tbody', {}, rows));
-  draw($('params-chart'), paramsFigure(params));
-  const m = e.m_id;
-  const tab = $('mid-table');
-  if (m && Array.isArray(m.matrix)) {
-    const cap = el('caption', {}, 'Structural identifiability M', el('sub', {}, 'id'),
-                   ': 1 = the parameter is identifiable from that output');
-    const thead = el('thead', {}, el('tr', {}, el('th', { scope: 'col' }, 'output'),
-                                     (m.parameters || []).map((p) => el('th', { scope: 'col' }, p))));
-    const body = el('tbody', {}, (m.outputs || []).map((o, i) => el('tr', {}, el('th', { scope: 'row' }, o),
-      (m.matrix[i] || []).map((v) => el('td', { class: v ? 'on' : 'off' }, v ? '1' : '0')))));
-    tab.replaceChildren(cap, thead, body);
-    $('mid-assumption').textContent = m.assumption ? `Assumption: ${m.assumption}` : '';
-  } else {
-    tab.replaceChildren(el('caption', {}, 'Structural identifiability: not in this estimate'));
-    $('mid-assumption').textContent = '';
-  }
+  drawDiagSummary($('diag-summary'), S.diagnostics, diagWanted);
+  renderVerdict($('verdict-card'), S.diagnostics, (id) => designs.select(id));
 }
 
 // ---------------------------------------------------------------------------------- improvement
@@ -573,60 +469,11 @@ function renderRole() {
   designs.render();
 }
 
-const TOP_CANDIDATES = 5;
-
 function renderCandidates() {
-  const box = $('candidates');
-  const d = S.diagnostics;
-  if (d.state === 'loading') { box.replaceChildren(el('p', { class: 'muted' }, 'loading…')); return; }
-  if (d.state !== 'ok' && d.state !== 'pending') {
-    box.replaceChildren(el('p', { class: 'muted' }, 'No ranked candidates: diagnostics are not available yet. '
-      + 'An effect from the library can still be added below.'));
-    return;
-  }
-  const list = Array.isArray(d.body.candidates) ? d.body.candidates : [];
-  if (!list.length) {
-    box.replaceChildren(el('p', { class: 'muted' }, d.state === 'pending' ? 'Candidates are being ranked…'
-      : 'No candidate effects (the model may be adequate).'));
-    return;
-  }
-  const cols = ['#', 'effect', 'target', 'Δ objective', 'LR p-value', 'Δ AIC', 'Δ BIC', 'validation NRMSE change',
-                'new parameters', ''];
-  const head = el('thead', {}, el('tr', {}, cols.map((c, i) => el('th', { scope: 'col',
-                                                                         class: i === 1 || i === 8 ? 'text' : null }, c))));
-  const rows = list.map((c, i) => {
-    const np = Object.entries(c.new_parameters || {}).map(([n, p]) => {
-      const v = p && typeof p === 'object' ? p.value : p;
-      const ci = p && typeof p === 'object' && Array.isArray(p.ci95) ? ` ${fmtRange(p.ci95)}` : '';
-      return `${n} = ${fmt(v)}${ci}`;
-    }).join('; ');
-    const btn = el('button', { type: 'button', dataset: { action: 'add-effect', effect: c.effect, target: c.target },
-                               'aria-label': `Add ${c.effect} on ${c.target}`,
-                               title: canWrite() ? `add ${c.effect} on ${c.target}: a new model version` : 'needs a key with the write role' },
-                   'Add');
-    btn.disabled = !canWrite() || S.busyEffect;
-    btn.addEventListener('click', () => addEffect(c.effect, c.target));
-    const significant = c.significant === true || (typeof c.lr_p_value === 'number' && c.lr_p_value < 0.01);
-    return el('tr', { dataset: { effect: c.effect, target: c.target }, hidden: i >= TOP_CANDIDATES && !S.allCandidates },
-      el('td', {}, String(c.rank ?? i + 1)),
-      el('th', { scope: 'row', class: 'text' }, c.title ? `${c.effect} — ${c.title}` : c.effect,
-         significant ? el('span', { class: 'tag sig', title: 'significant improvement of the fit' }, 'significant') : null),
-      el('td', {}, c.target),
-      el('td', {}, fmt(c.delta_objective)),
-      el('td', {}, fmt(c.lr_p_value, 2)),
-      el('td', {}, fmt(c.delta_aic)),
-      el('td', {}, fmt(c.delta_bic)),
-      el('td', {}, fmt(c.validation_nrmse_change)),
-      el('td', { class: 'text' }, np || '—'),
-      el('td', {}, btn));
+  drawCandidates($('candidates'), S.diagnostics, {
+    canWrite: canWrite(), busy: S.busyEffect, all: S.allCandidates, onAdd: addEffect,
+    onToggle: () => { S.allCandidates = !S.allCandidates; renderCandidates(); },
   });
-  const more = list.length > TOP_CANDIDATES
-    ? el('button', { type: 'button', class: 'secondary', id: 'candidates-more', 'aria-expanded': String(S.allCandidates),
-                     onclick: () => { S.allCandidates = !S.allCandidates; renderCandidates(); } },
-         S.allCandidates ? `Show the best ${TOP_CANDIDATES}` : `Show all ${list.length}`)
-    : null;
-  box.replaceChildren(...[el('table', { class: 'data', id: 'candidates-table' }, head, el('tbody', {}, rows)), more]
-    .filter(Boolean));
 }
 
 function renderLibrary() {
@@ -696,38 +543,9 @@ async function addEffect(effect, target) {
   }
 }
 
-function latestOk(v) {
-  const ok = (v.errors || []).filter((e) => e.status === 'ok');
-  return ok.length ? ok[ok.length - 1] : null;
-}
-
 function renderVersions() {
   draw($('errors-chart'), errorsFigure(S.versions));
-  const head = el('thead', {}, el('tr', {}, ['version', 'note', 'created', 'latest estimate', 'objective Φ', 'AIC',
-                                             'BIC', 'NRMSE', '']
-    .map((h, i) => el('th', { scope: 'col', class: i === 1 ? 'text' : null }, h))));
-  const rows = S.versions.map((v) => {
-    const e = latestOk(v);
-    let action = '';
-    if (!v.current) {
-      action = el('button', { type: 'button', 'data-action': 'activate-version', 'data-version': String(v.version),
-                              title: canWrite() ? `make v${v.version} the current model again (it is refitted)`
-                                : 'needs a key with the write role' }, 'make current');
-      action.disabled = !canWrite() || S.busyEffect;
-      action.addEventListener('click', () => activateVersion(v.version));
-    }
-    return el('tr', { class: v.current ? 'current' : null },
-      el('th', { scope: 'row' }, `v${v.version}${v.current ? ' (current)' : ''}`),
-      el('td', { class: 'text' }, v.note || ''),
-      el('td', {}, v.created_at ? new Date(v.created_at).toLocaleString() : ''),
-      el('td', {}, e ? `r${e.revision}` : 'none yet'),
-      el('td', {}, fmt(e ? e.objective : null, 4)),
-      el('td', {}, fmt(e ? e.aic : null, 4)),
-      el('td', {}, fmt(e ? e.bic : null, 4)),
-      el('td', {}, fmt(e ? e.nrmse_total : null)),
-      el('td', {}, action));
-  });
-  $('versions-table').replaceChildren(el('caption', {}, 'Model versions'), head, el('tbody', {}, rows));
+  drawVersions(S.versions, { canWrite: canWrite(), busy: S.busyEffect, onActivate: activateVersion });
   const f = S.followed;
   if (f) {
     const mine = S.versions.find((v) => (f.version !== null ? v.version === f.version : v.current));
@@ -735,8 +553,9 @@ function renderVersions() {
     const a = old ? latestOk(old) : null;
     const b = mine ? latestOk(mine) : null;
     if (mine && b) {
-      effectStatus(`Model v${mine.version} (${f.effect} on ${f.target}) is fitted: NRMSE ${fmt(a ? a.nrmse_total : null)} → `
-        + `${fmt(b.nrmse_total)}, Φ ${fmt(a ? a.objective : null, 4)} → ${fmt(b.objective, 4)}.`);
+      effectStatus(`Model v${mine.version} (${f.effect} on ${f.target}) is fitted: mean NRMSE ${fmt(a ? a.nrmse_mean : null)} → `
+        + `${fmt(b.nrmse_mean)} (Σ ${fmt(a ? a.nrmse_total : null)} → ${fmt(b.nrmse_total)}), `
+        + `Φ ${fmt(a ? a.objective : null, 4)} → ${fmt(b.objective, 4)}.`);
       S.followed = null;
     }
   }

@@ -94,6 +94,17 @@ export class DesignPanel {
     this.render();
   }
 
+  /** Show design `id` (e.g. the discrimination design a diagnosis queued for its runner-up), whatever its
+   * status: a queued or running one is followed until it is done. */
+  select(id) {
+    this.pinned = id;
+    const row = this.rows.find((d) => d.id === id);
+    if (!row) this.refresh(); else if (!FINISHED.has(row.status)) this.follow(id);
+    this.render();
+    $('design-section').scrollIntoView({ block: 'start' });
+    $('design-result').focus({ preventScroll: true });
+  }
+
   shown() {
     if (this.pinned !== null) {
       const p = this.rows.find((d) => d.id === this.pinned);
@@ -177,6 +188,15 @@ export class DesignPanel {
     if (key === this.drawn) return;
     this.drawn = key;
     $('design-head').textContent = `Design #${d.id}: ${d.objective}`;
+    if (!FINISHED.has(d.status)) {
+      const rivals = d.request && Array.isArray(d.request.rivals) ? ` between ${d.request.rivals.join(' and ')}` : '';
+      $('design-meta').textContent = `${d.status} · model v${d.model_version} · data r${d.revision} · seed ${d.seed}`;
+      $('design-text').textContent = `Design #${d.id} (${d.objective}${rivals}) is ${d.status}: the worker computes it; `
+        + 'its result appears here when it is done.';
+      ['design-numbers', 'design-setup', 'design-precision', 'design-discrimination'].forEach((id) => { $(id).hidden = true; });
+      $('design-apply-box').replaceChildren();
+      return;
+    }
     if (d.status === 'failed' || !d.result) {
       const err = d.error || {};
       $('design-meta').textContent = `${d.status} · model v${d.model_version} · data r${d.revision} · seed ${d.seed}`;

@@ -147,7 +147,22 @@ export function inputFigure({ exp, series, tLatest, t0, tEnd, title }) {
   return { data, layout };
 }
 
-/** Standardized residuals per output, ±2 lines, failure windows highlighted. */
+const LANE = 0.085; // label lanes of overlapping failure windows, in paper units from the top
+
+/** A lane per failure window: a window's label goes in the first lane whose last label ends before the
+ * window starts (a label is ~12 % of the plot wide), so that labels of overlapping windows never overlap. */
+export function failureLanes(failures, width) {
+  const ends = [];
+  return failures.map((f) => {
+    const start = f.t_start;
+    const end = Math.max(f.t_end, start + 0.12 * width);
+    let lane = ends.findIndex((e) => e <= start);
+    if (lane < 0) { lane = ends.length; ends.push(end); } else ends[lane] = end;
+    return lane;
+  });
+}
+
+/** Standardized residuals per output, ±2 lines, failure windows highlighted and numbered. */
 export function residFigure({ exp, series, failures, tLatest, t0, tEnd, title }) {
   const data = series.map((s) => ({
     type: 'scatter', mode: 'lines+markers', x: s.t, y: s.r, name: esc(s.output),
@@ -171,16 +186,19 @@ export function residFigure({ exp, series, failures, tLatest, t0, tEnd, title })
   ];
   layout.annotations = [];
   const width = (tEnd - t0) || 1;
+  const lanes = failureLanes(failures, width);
   failures.forEach((f, i) => {
     let [a, b] = [f.t_start, f.t_end];
     if (b - a < 0.01 * width) { a -= 0.01 * width; b += 0.01 * width; }
     layout.shapes.push({ type: 'rect', name: 'failure', xref: 'x', yref: 'paper', x0: a, x1: b, y0: 0, y1: 1,
-                         fillcolor: 'rgba(214, 39, 40, 0.13)', line: { color: 'rgba(214, 39, 40, 0.6)', width: 1 },
+                         fillcolor: 'rgba(214, 39, 40, 0.10)', line: { color: 'rgba(214, 39, 40, 0.6)', width: 1 },
                          layer: 'below' });
-    layout.annotations.push({ text: esc(f.label), xref: 'x', yref: 'paper', x: (a + b) / 2, y: i % 2 ? 0.02 : 0.98,
-                              yanchor: i % 2 ? 'bottom' : 'top', showarrow: false,
-                              font: { size: 10, color: '#b42318' }, bgcolor: 'rgba(255,255,255,0.7)',
-                              hovertext: esc(f.description || f.label) });
+    // the window's number (as in the failure list) in a lane of its own where windows overlap
+    layout.annotations.push({ text: `<b>${f.n ?? i + 1}</b> ${esc(f.output || '')}`, name: 'failure-label',
+                              xref: 'x', yref: 'paper', x: Math.max(a, t0), xanchor: 'left', xshift: 2,
+                              y: 0.99 - LANE * lanes[i], yanchor: 'top', showarrow: false,
+                              font: { size: 10, color: '#b42318' }, bgcolor: 'rgba(255,255,255,0.85)',
+                              hovertext: esc(`${f.n ?? i + 1}: ${f.description || f.label}`) });
   });
   if (tLatest !== null && tLatest !== undefined && tEnd > tLatest) {
     layout.shapes.push({ type: 'rect', name: 'future', xref: 'x', yref: 'paper', x0: tLatest, x1: tEnd, y0: 0, y1: 1,
@@ -248,18 +266,27 @@ export function paramsFigure(parameters) {
   return { data, layout };
 }
 
-/** The error of every model version: NRMSE over the data revision, and the latest Φ per version. */
+/** The error of every model version over the data revision: the mean NRMSE per experiment × output
+ * (solid, left axis: comparable when an experiment is added) and the paper's sum NRMSE_total (dotted, right
+ * axis: it jumps with every experiment added); beside it the latest Φ per version. */
 export function errorsFigure(versions) {
   const data = [];
   const bars = { x: [], y: [], color: [], text: [] };
   versions.forEach((v, i) => {
-    const ok = (v.errors || []).filter((e) => e.status === 'ok' && typeof e.nrmse_total === 'number');
+    const ok = (v.errors || []).filter((e) => e.status === 'ok' && typeof e.nrmse_mean === 'number');
     const color = COLORS[i % COLORS.length];
     const label = `v${v.version}${v.note ? ` ${v.note}` : ''}`;
-    data.push({ type: 'scatter', mode: 'lines+markers', x: ok.map((e) => e.revision), y: ok.map((e) => e.nrmse_total),
-                name: esc(label.length > 40 ? `${label.slice(0, 39)}…` : label), line: { color, width: 2 },
-                marker: { color, size: 7 }, meta: { kind: 'nrmse', version: v.version },
-                hovertemplate: `v${v.version}<br>revision %{x}<br>NRMSE %{y:.3g}<extra></extra>` });
+    const name = esc(label.length > 40 ? `${label.slice(0, 39)}…` : label);
+    data.push({ type: 'scatter', mode: 'lines+markers', x: ok.map((e) => e.revision), y: ok.map((e) => e.nrmse_mean),
+                customdata: ok.map((e) => [e.nrmse_total]), name, line: { color, width: 2 }, marker: { color, size: 7 },
+                meta: { kind: 'nrmse', version: v.version }, legendgroup: `v${v.version}`,
+                hovertemplate: `v${v.version}<br>revision %{x}<br>mean NRMSE %{y:.3g}<br>Σ NRMSE %{customdata[0]:.3g}<extra></extra>` });
+    const sums = (v.errors || []).filter((e) => e.status === 'ok' && typeof e.nrmse_total === 'number');
+    data.push({ type: 'scatter', mode: 'lines+markers', x: sums.map((e) => e.revision), y: sums.map((e) => e.nrmse_total),
+                yaxis: 'y3', name: `${name} Σ`, line: { color, width: 1, dash: 'dot' }, showlegend: false,
+                marker: { color, size: 5, symbol: 'circle-open' },
+                legendgroup: `v${v.version}`, meta: { kind: 'nrmse-sum', version: v.version },
+                hovertemplate: `v${v.version}<br>revision %{x}<br>Σ NRMSE %{y:.3g} (paper)<extra></extra>` });
     const withPhi = (v.errors || []).filter((e) => e.status === 'ok' && typeof e.objective === 'number');
     if (withPhi.length) {
       const last = withPhi[withPhi.length - 1];
@@ -281,10 +308,14 @@ export function errorsFigure(versions) {
     .filter((r) => typeof r === 'number');
   const lo = revs.length ? Math.min(...revs) : 0;
   const hi = revs.length ? Math.max(...revs) : 1;
-  layout.xaxis = { ...AXIS, domain: [0, 0.62], title: { text: 'data revision' }, range: [lo - 0.5, hi + 0.5],
+  layout.xaxis = { ...AXIS, domain: [0, 0.58], title: { text: 'data revision' }, range: [lo - 0.5, hi + 0.5],
                    dtick: Math.max(1, Math.ceil((hi - lo + 1) / 10)), tick0: 0 };
-  layout.yaxis = { ...AXIS, title: { text: 'NRMSE (total)' }, rangemode: 'tozero' };
-  layout.xaxis2 = { ...AXIS, domain: [0.72, 1], anchor: 'y2', type: 'category', title: { text: 'model version' } };
+  layout.yaxis = { ...AXIS, title: { text: 'mean NRMSE per experiment × output' }, rangemode: 'tozero' };
+  layout.yaxis3 = { ...AXIS, overlaying: 'y', side: 'right', anchor: 'x', showgrid: false, rangemode: 'tozero',
+                    tickformat: '.3~g', nticks: 6,
+                    title: { text: 'Σ NRMSE (paper), dotted', font: { size: 11, color: '#57606a' } },
+                    tickfont: { color: '#57606a' } };
+  layout.xaxis2 = { ...AXIS, domain: [0.74, 1], anchor: 'y2', type: 'category', title: { text: 'model version' } };
   layout.yaxis2 = { ...AXIS, anchor: 'x2', title: { text: 'objective Φ' }, rangemode: 'tozero' };
   layout.uirevision = 'errors';
   layout.height = 360;

@@ -10,6 +10,14 @@ export function fmt(x, p = 3) {
   return String(Number(x.toPrecision(p)));
 }
 
+/** A number with `d` decimals, so that close values stay apart ("−5280.43" vs "−5279.87"; "—" for null /
+ * non-finite); `signed`: a "+" before positive numbers. */
+export function fmtFixed(x, d = 2, signed = false) {
+  if (x === null || x === undefined || typeof x !== 'number' || !Number.isFinite(x)) return '—';
+  const s = Number(x.toFixed(d)) === 0 ? (0).toFixed(d) : x.toFixed(d); // no "-0.00"
+  return signed && Number(s) > 0 ? `+${s}` : s;
+}
+
 export function fmtRange(r, p = 3) {
   return Array.isArray(r) && r.length === 2 ? `[${fmt(r[0], p)}, ${fmt(r[1], p)}]` : '—';
 }
