@@ -33,6 +33,7 @@ from typing import Any
 import numpy as np
 from scipy import stats
 
+from igbt_core.benchmarks.design import bench_experiment
 from igbt_core.discovery.diagnostics import Diagnosis, diagnose
 from igbt_core.discovery.ensemble import Ensemble, EnsembleSettings, ensemble_bands, parametric_bootstrap
 from igbt_core.discovery.innovations import validation_problem
@@ -63,27 +64,6 @@ class CalibrationDesign:
     noise: NoiseModel
 
 
-def _exp(
-    id: str,
-    x0: dict[str, float],
-    t_end: float,
-    dt: float,
-    feed: list[list[float]] | None = None,
-    inp: str = "u_S",
-    role: str = "fit",
-    constants: dict[str, float] | None = None,
-) -> Experiment:
-    return Experiment(
-        id,
-        {**x0, "V": 1.0},
-        t_end,
-        tuple(np.arange(dt, t_end + 1e-9, dt)),
-        inputs={inp: feed} if feed else {},
-        role=role,
-        constants=constants or {},
-    )
-
-
 def designs() -> list[CalibrationDesign]:
     """The case study (AV1 + AV2, CV), a batch + fed-batch of the fed-batch model (the control of
     the improvement tests), a yeast/ethanol batch + fed-batch, and two substrate-limited fed-batches."""
@@ -108,9 +88,9 @@ def designs() -> list[CalibrationDesign]:
             fb,
             _theta(fb, control),
             (
-                _exp("B1", {"c_S": 20, "c_X": 1, **x0}, 48, 3),
-                _exp("F1", {"c_S": 5, "c_X": 1, **x0}, 60, 4, [[6, 60, 0.004]]),
-                _exp("V1", {"c_S": 15, "c_X": 2, **x0}, 50, 5, [[10, 30, 0.01]], role="validate"),
+                bench_experiment("B1", {"c_S": 20, "c_X": 1, **x0}, 48, 3),
+                bench_experiment("F1", {"c_S": 5, "c_X": 1, **x0}, 60, 4, [[6, 60, 0.004]]),
+                bench_experiment("V1", {"c_S": 15, "c_X": 2, **x0}, 50, 5, [[10, 30, 0.01]], role="validate"),
             ),
             NoiseModel.case_study(),
         ),
@@ -119,9 +99,10 @@ def designs() -> list[CalibrationDesign]:
             ye,
             _theta(ye, YEAST_PLANT),
             (
-                _exp("B1", {"c_G": 60, "c_X": 0.5, "c_E": 0}, 36, 3, inp="u_G"),
-                _exp("F1", {"c_G": 10, "c_X": 0.5, "c_E": 0}, 36, 3, [[4, 36, 0.004]], inp="u_G"),
-                _exp("V1", {"c_G": 30, "c_X": 1.0, "c_E": 0}, 36, 3, [[6, 30, 0.008]], inp="u_G", role="validate"),
+                bench_experiment("B1", {"c_G": 60, "c_X": 0.5, "c_E": 0}, 36, 3, inp="u_G"),
+                bench_experiment("F1", {"c_G": 10, "c_X": 0.5, "c_E": 0}, 36, 3, [[4, 36, 0.004]], inp="u_G"),
+                bench_experiment("V1", {"c_G": 30, "c_X": 1.0, "c_E": 0}, 36, 3, [[6, 30, 0.008]], inp="u_G",
+                                 role="validate"),
             ),
             YEAST_NOISE,
         ),
@@ -130,9 +111,9 @@ def designs() -> list[CalibrationDesign]:
             fb,
             _theta(fb, plant),
             (
-                _exp("F1", {"c_S": 2, "c_X": 2, **x0}, 100, 5, [[0, 100, 0.003]]),
-                _exp("F2", {"c_S": 2, "c_X": 1, **x0}, 100, 5, [[0, 100, 0.002]]),
-                _exp("V1", {"c_S": 2, "c_X": 3, **x0}, 80, 5, [[0, 80, 0.004]], role="validate"),
+                bench_experiment("F1", {"c_S": 2, "c_X": 2, **x0}, 100, 5, [[0, 100, 0.003]]),
+                bench_experiment("F2", {"c_S": 2, "c_X": 1, **x0}, 100, 5, [[0, 100, 0.002]]),
+                bench_experiment("V1", {"c_S": 2, "c_X": 3, **x0}, 80, 5, [[0, 80, 0.004]], role="validate"),
             ),
             NoiseModel.case_study(),
         ),

@@ -255,7 +255,7 @@ class PairCase:
     constraints: Constraints
 
 
-def _exp(
+def bench_experiment(
     id: str,
     x0: dict[str, float],
     t_end: float,
@@ -263,13 +263,17 @@ def _exp(
     feed: Any = None,
     inp: str = "u_S",
     constants: dict[str, float] | None = None,
+    role: str = "fit",
 ) -> Experiment:
+    """A benchmark experiment: ``x0`` and V = 1 L, sampled every ``dt`` up to ``t_end``, one
+    optional piecewise feed ``feed`` of input ``inp``."""
     return Experiment(
         id,
         {**x0, "V": 1.0},
         t_end,
         tuple(np.arange(dt, t_end + 1e-9, dt)),
         inputs={inp: feed} if feed else {},
+        role=role,
         constants=constants or {},
     )
 
@@ -281,8 +285,8 @@ def pair_cases(samples: int = 12, pieces: int = 10) -> list[PairCase]:
     plan = SamplingPlan(OUTPUTS, samples, min_spacing=1.0)
     maint = apply_effect(fb, "maintenance", "m_S")
     exps_a = (
-        _exp("F1", {"c_S": 2, "c_X": 2, "c_P": 0}, 100, 5, [[0, 100, 0.003]], constants=cs),
-        _exp("F2", {"c_S": 2, "c_X": 1, "c_P": 0}, 100, 5, [[0, 100, 0.002]], constants=cs),
+        bench_experiment("F1", {"c_S": 2, "c_X": 2, "c_P": 0}, 100, 5, [[0, 100, 0.003]], constants=cs),
+        bench_experiment("F2", {"c_S": 2, "c_X": 1, "c_P": 0}, 100, 5, [[0, 100, 0.002]], constants=cs),
     )
     a = PairCase(
         "maintenance vs death (fed-batch)",
@@ -303,8 +307,8 @@ def pair_cases(samples: int = 12, pieces: int = 10) -> list[PairCase]:
     ye = yeast()
     inhib = apply_effect(ye, "product_inhibition", "r_X")
     exps_b = (
-        _exp("B1", {"c_G": 60, "c_X": 0.5, "c_E": 0}, 36, 3, inp="u_G"),
-        _exp("F1", {"c_G": 10, "c_X": 0.5, "c_E": 0}, 36, 3, [[4, 36, 0.004]], inp="u_G"),
+        bench_experiment("B1", {"c_G": 60, "c_X": 0.5, "c_E": 0}, 36, 3, inp="u_G"),
+        bench_experiment("F1", {"c_G": 10, "c_X": 0.5, "c_E": 0}, 36, 3, [[4, 36, 0.004]], inp="u_G"),
     )
     b = PairCase(
         "product inhibition vs crowding (yeast/ethanol)",
@@ -324,8 +328,8 @@ def pair_cases(samples: int = 12, pieces: int = 10) -> list[PairCase]:
     )
     expo = apply_effect(ye, "product_inhibition_exp", "r_X")
     exps_c = (
-        _exp("B1", {"c_G": 20, "c_X": 0.5, "c_E": 0}, 30, 2, inp="u_G"),
-        _exp("F1", {"c_G": 5, "c_X": 0.5, "c_E": 0}, 30, 2, [[4, 30, 0.002]], inp="u_G"),
+        bench_experiment("B1", {"c_G": 20, "c_X": 0.5, "c_E": 0}, 30, 2, inp="u_G"),
+        bench_experiment("F1", {"c_G": 5, "c_X": 0.5, "c_E": 0}, 30, 2, [[4, 30, 0.002]], inp="u_G"),
     )
     c = PairCase(
         "exponential vs hyperbolic product inhibition (yeast/ethanol)",

@@ -10,6 +10,7 @@ import math
 
 import numpy as np
 import pytest
+from design_models import NOISE, SIGMA, drift_model, linear_model
 
 from igbt_core.design import (
     DESIGN_STATUS,
@@ -34,21 +35,6 @@ from igbt_core.estimation.noise import NoiseModel
 from igbt_core.models import ModelSpec, Parameter, State, fedbatch
 from igbt_core.simulate import Experiment, SimOptions, simulate
 from igbt_core.study.casestudy import case_study
-
-SIGMA = 0.1
-NOISE = NoiseModel(a={"y": 0.0}, b={"y": SIGMA})
-
-
-def linear_model() -> ModelSpec:
-    """s' = a·u, y = s + b: y(t) = a·∫₀ᵗ u + b, linear in (a, b); V' = u for a volume constraint."""
-    return ModelSpec(
-        name="linear",
-        states=(State("s"), State("V")),
-        parameters=(Parameter("a", 0.01, 100.0), Parameter("b", 0.01, 100.0)),
-        inputs=("u",),
-        derivatives={"s": "a*u", "V": "u"},
-        outputs={"y": "s + b"},
-    ).validate()
 
 
 def blowup_model() -> ModelSpec:
@@ -316,16 +302,6 @@ def test_results_are_reproducible_with_the_same_seed():
 # --------------------------------------------------------------------------------------------- agreement gap
 
 
-def drift_model() -> ModelSpec:
-    """A rival of ``linear``: s' = a·u + c (an extra drift), y = s + b — still linear in (a, b, c)."""
-    return ModelSpec(
-        name="drift",
-        states=(State("s"), State("V")),
-        parameters=(Parameter("a", 0.01, 100.0), Parameter("b", 0.01, 100.0), Parameter("c", 1e-4, 10.0)),
-        inputs=("u",),
-        derivatives={"s": "a*u + c", "V": "u"},
-        outputs={"y": "s + b"},
-    ).validate()
 
 
 def _fitted(model, problem_data, x0):

@@ -12,6 +12,7 @@
 
 import numpy as np
 import pytest
+from design_models import NOISE, SIGMA, drift_model, linear_model
 
 from igbt_core.design import (
     Baseline,
@@ -35,33 +36,6 @@ from igbt_core.estimation.problem import Measurement, Problem
 from igbt_core.estimation.refinement import Tracker, local_refine
 from igbt_core.models import ModelSpec, Parameter, State
 from igbt_core.simulate import Experiment, simulate
-
-SIGMA = 0.1
-NOISE = NoiseModel(a={"y": 0.0}, b={"y": SIGMA})
-
-
-def linear_model() -> ModelSpec:
-    """y(t) = a·∫₀ᵗ u + b: linear in (a, b)."""
-    return ModelSpec(
-        name="linear",
-        states=(State("s"), State("V")),
-        parameters=(Parameter("a", 0.01, 100.0), Parameter("b", 0.01, 100.0)),
-        inputs=("u",),
-        derivatives={"s": "a*u", "V": "u"},
-        outputs={"y": "s + b"},
-    ).validate()
-
-
-def drift_model() -> ModelSpec:
-    """y(t) = a·∫₀ᵗ u + c·t + b: a rival, still linear in (a, b, c)."""
-    return ModelSpec(
-        name="drift",
-        states=(State("s"), State("V")),
-        parameters=(Parameter("a", 0.01, 100.0), Parameter("b", 0.01, 100.0), Parameter("c", 1e-4, 10.0)),
-        inputs=("u",),
-        derivatives={"s": "a*u + c", "V": "u"},
-        outputs={"y": "s + b"},
-    ).validate()
 
 
 def monod_model() -> ModelSpec:
