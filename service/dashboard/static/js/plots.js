@@ -312,7 +312,7 @@ export function errorsFigure(versions) {
                    dtick: Math.max(1, Math.ceil((hi - lo + 1) / 10)), tick0: 0 };
   layout.yaxis = { ...AXIS, title: { text: 'mean NRMSE per experiment × output' }, rangemode: 'tozero' };
   layout.yaxis3 = { ...AXIS, overlaying: 'y', side: 'right', anchor: 'x', showgrid: false, rangemode: 'tozero',
-                    tickformat: '.3~g', nticks: 6,
+                    tickmode: 'auto', nticks: 6, // round ticks of its own (not synchronised with the left axis)
                     title: { text: 'Σ NRMSE (paper), dotted', font: { size: 11, color: '#57606a' } },
                     tickfont: { color: '#57606a' } };
   layout.xaxis2 = { ...AXIS, domain: [0.74, 1], anchor: 'y2', type: 'category', title: { text: 'model version' } };
