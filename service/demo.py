@@ -18,6 +18,8 @@ from typing import Any
 
 import httpx
 
+from .ready import wait_ready
+
 __all__ = ["run_demo", "measurement_groups"]
 
 
@@ -34,20 +36,6 @@ def measurement_groups(dataset_dir: Path | None = None) -> tuple[list[dict[str, 
         groups.setdefault((m.t, m.experiment_id), []).append(body)
     ordered = [(t, e, ms) for (t, e), ms in sorted(groups.items())]
     return ds.experiment_bodies(), ordered
-
-
-def _wait_ready(url: str, proc: subprocess.Popen[bytes], timeout: float = 120.0) -> None:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if proc.poll() is not None:
-            raise RuntimeError(f"the service exited with code {proc.returncode}; see igbt-demo.log")
-        try:
-            if httpx.get(f"{url}/readyz", timeout=2.0).status_code == 200:
-                return
-        except httpx.HTTPError:
-            pass
-        time.sleep(0.3)
-    raise RuntimeError(f"the service did not become ready within {timeout:.0f} s")
 
 
 def _table(est: dict[str, Any], posted: int, total: int) -> Any:
@@ -149,7 +137,8 @@ def run_demo(
     log_file = log_path.open("wb")
     proc = subprocess.Popen([sys.executable, "-m", "service"], env=env, stdout=log_file, stderr=subprocess.STDOUT)
     try:
-        _wait_ready(url, proc)
+        wait_ready(url, lambda: None if proc.poll() is None else
+                   f"the service exited with code {proc.returncode}; see igbt-demo.log", interval=0.3)
         console.print(f"API docs: {url}/docs · OpenAPI: {url}/openapi.json · estimate: {url}/estimate")
         console.print(f"dashboard: {url}/  (open it in a browser; no API key needed in this loopback demo)")
         bodies, groups = measurement_groups(dataset)

@@ -11,14 +11,13 @@ from __future__ import annotations
 import socket
 import tempfile
 import threading
-import time
 from collections.abc import Iterator, Mapping
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import httpx
+from ..ready import wait_ready
 
 __all__ = ["LocalService", "local_service"]
 
@@ -37,20 +36,6 @@ def _free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         return int(s.getsockname()[1])
-
-
-def _wait_ready(url: str, thread: threading.Thread, timeout: float) -> None:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if not thread.is_alive():
-            raise RuntimeError("the in-process service stopped while starting (port taken?)")
-        try:
-            if httpx.get(f"{url}/readyz", timeout=2.0).status_code == 200:
-                return
-        except httpx.HTTPError:
-            pass
-        time.sleep(0.1)
-    raise TimeoutError(f"the in-process service was not ready within {timeout:.0f} s")
 
 
 @contextmanager
@@ -76,7 +61,9 @@ def local_service(config: Mapping[str, Any], *, database: str | None = None, nam
         thread.start()
         url = f"http://127.0.0.1:{port}"
         try:
-            _wait_ready(url, thread, ready_timeout)
+            wait_ready(url, lambda: None if thread.is_alive() else
+                       "the in-process service stopped while starting (port taken?)", timeout=ready_timeout,
+                       interval=0.1)
             yield LocalService(url, key, study_id, database_url)
         finally:
             server.should_exit = True
