@@ -12,7 +12,7 @@ from urllib.parse import urlsplit
 
 import httpx
 import pytest
-from dashboard_helpers import launch, need_browser
+from dashboard_helpers import need_browser
 from e2e_helpers import ROOT, Server, service_env
 
 pytestmark = pytest.mark.slow
@@ -55,19 +55,6 @@ class Offline:
         page.on("console", lambda m: self.errors.append(m.text) if m.type == "error" else None)
         page.on("pageerror", lambda e: self.errors.append(f"pageerror: {e}"))
         page.on("websocket", lambda w: self.outside.append(w.url))
-
-
-@pytest.fixture(scope="module")
-def browser(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Any]:
-    need_browser()
-    from playwright.sync_api import sync_playwright
-
-    with sync_playwright() as p:
-        context = launch(p, tmp_path_factory.mktemp("chromium-profile"))
-        try:
-            yield context
-        finally:
-            context.close()
 
 
 def _operations(server: Server) -> list[tuple[str, str]]:

@@ -19,7 +19,6 @@ from dashboard_helpers import (
     PageLog,
     Stack,
     element_shot,
-    launch,
     need_browser,
     open_dashboard,
     sample,
@@ -34,19 +33,6 @@ from e2e_helpers import Server, service_env
 def stack(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Stack]:
     need_browser()
     yield from start_stack(tmp_path_factory.mktemp("dashboard"))
-
-
-@pytest.fixture(scope="module")
-def browser(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Any]:
-    need_browser()
-    from playwright.sync_api import sync_playwright
-
-    with sync_playwright() as p:
-        context = launch(p, tmp_path_factory.mktemp("chromium-profile"))
-        try:
-            yield context
-        finally:
-            context.close()
 
 
 @pytest.fixture(scope="module")

@@ -23,7 +23,6 @@ from dashboard_helpers import (
     PageLog,
     Stack,
     element_shot,
-    launch,
     need_browser,
     open_dashboard,
     start_maintenance_stack,
@@ -37,19 +36,6 @@ pytestmark = pytest.mark.slow
 def stack(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Stack]:
     need_browser()
     yield from start_maintenance_stack(tmp_path_factory.mktemp("dashboard-diagnosis"))
-
-
-@pytest.fixture(scope="module")
-def browser(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Any]:
-    need_browser()
-    from playwright.sync_api import sync_playwright
-
-    with sync_playwright() as p:
-        context = launch(p, tmp_path_factory.mktemp("chromium-profile"))
-        try:
-            yield context
-        finally:
-            context.close()
 
 
 @pytest.fixture(scope="module")
