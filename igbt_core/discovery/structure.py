@@ -57,12 +57,18 @@ def generic_point(spec: ModelSpec, seed: int) -> dict[sp.Symbol, float]:
 
 
 def _sign_at_points(expr: sp.Expr, spec: ModelSpec) -> int:
-    """+1/−1 if ``expr`` has that sign at three generic positive points, else 0."""
+    """+1/−1 if ``expr`` has that sign at three generic positive points, else 0 (also where it is
+    not a finite real number there, e.g. ``sqrt(S − 3)`` at a point with S < 3)."""
     signs = set()
     for seed in (11, 12, 13):
-        v = float(expr.subs(generic_point(spec, seed)))
-        signs.add(0 if abs(v) < 1e-12 or not math.isfinite(v) else int(math.copysign(1, v)))
+        signs.add(_sign(complex(expr.subs(generic_point(spec, seed)).evalf())))
     return signs.pop() if len(signs) == 1 else 0
+
+
+def _sign(v: complex) -> int:
+    if abs(v.imag) > 1e-12 * max(1.0, abs(v.real)) or not math.isfinite(v.real) or abs(v.real) < 1e-12:
+        return 0
+    return int(math.copysign(1, v.real))
 
 
 def kinetic_rates(spec: ModelSpec) -> list[str]:

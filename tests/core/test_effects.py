@@ -244,3 +244,16 @@ def test_custom_term_targets_and_modes_are_checked():
         apply_request(fedbatch(), {"effect": "death", "target": "m_X", "extra": 1})
     assert err.value.field == "extra"
     assert math.isfinite(len(EFFECTS))
+
+
+def test_a_rate_that_is_not_real_at_the_generic_points_gives_no_role_instead_of_an_error():
+    """``sqrt(S − 3)`` is complex where S < 3: the structure analysis treats its sign as unknown
+    (no role, no target) instead of raising TypeError (found by a new user's model)."""
+    spec = ModelSpec(
+        name="sqrt_growth", states=(State("S"), State("X")),
+        parameters=(Parameter("k", 0.01, 10.0), Parameter("Y", 0.1, 10.0)),
+        derivatives={"S": "-k*sqrt(S - 3)*X/Y", "X": "k*sqrt(S - 3)*X"}, outputs={"c_S": "S", "c_X": "X"},
+    ).validate()
+    assert set(roles(spec)) == {"biomass", "substrates", "products", "growth_rates"}
+    for effect in EFFECTS.values():
+        assert isinstance(effect.targets(spec), list)
