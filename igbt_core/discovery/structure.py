@@ -61,7 +61,11 @@ def _sign_at_points(expr: sp.Expr, spec: ModelSpec) -> int:
     not a finite real number there, e.g. ``sqrt(S − 3)`` at a point with S < 3)."""
     signs = set()
     for seed in (11, 12, 13):
-        signs.add(_sign(complex(expr.subs(generic_point(spec, seed)).evalf())))
+        try:
+            v = complex(expr.subs(generic_point(spec, seed)).evalf())
+        except (TypeError, ValueError):  # complex infinity, an unevaluated function
+            return 0
+        signs.add(_sign(v))
     return signs.pop() if len(signs) == 1 else 0
 
 
