@@ -80,7 +80,8 @@ _COMMON = {"name": None, "lower": None, "upper": None, "nominal": None}
 
 
 #: new parameter of each effect: (name pattern, lower, upper, neutral bound, unit, description);
-#: ``{s}`` is the target's suffix (r_X → X), ``{t}`` the target
+#: ``{s}`` is the target's suffix (r_X → X), ``{t}`` the target; ``{u}`` in a unit is the target
+#: state's own suffix (a yield of ethanol m_E is g_E/g_X, not g_P/g_X)
 _NEW: dict[str, tuple[str, float, float, str, str, str]] = {
     "haldane": ("K_IS{s}", 0.1, 1e5, "upper", "g/L", "substrate inhibition constant of {t} (Haldane)"),
     "contois": ("K_C{s}", 1e-4, 1e2, "none", "g_S/g_X", "Contois saturation constant of {t} (per biomass)"),
@@ -88,9 +89,9 @@ _NEW: dict[str, tuple[str, float, float, str, str, str]] = {
     "product_inhibition_exp": ("K_PE{s}", 1e-2, 1e5, "upper", "g/L", "exponential product inhibition of {t}"),
     "crowding": ("K_XI{s}", 1e-1, 1e5, "upper", "g/L", "biomass (crowding) inhibition constant of {t}"),
     "lag": ("tau_lag{s}", 1e-3, 1e2, "lower", "h", "adaptation (lag) time constant of {t}"),
-    "maintenance": ("m_s{s}", 1e-6, 1.0, "lower", "g_S/(g_X h)", "maintenance coefficient on {t} (Pirt)"),
+    "maintenance": ("m_s{s}", 1e-6, 1.0, "lower", "g_{u}/(g_X h)", "maintenance coefficient on {t} (Pirt)"),
     "death": ("k_d{s}", 1e-6, 1.0, "lower", "1/h", "specific death (lysis) rate of {t}"),
-    "growth_associated_product": ("alpha_{s}", 1e-6, 10.0, "lower", "g_P/g_X", "growth-associated yield of {t}"),
+    "growth_associated_product": ("alpha_{s}", 1e-6, 10.0, "lower", "g_{u}/g_X", "growth-associated yield of {t}"),
 }
 
 
@@ -114,7 +115,7 @@ def _parameter(spec: ModelSpec, opts: Mapping[str, Any], effect: str, target: st
         nominal = float(opts["nominal"])
         if not lo <= nominal <= hi:
             raise SpecError("nominal must lie within [lower, upper]", field="options.nominal")
-    return Parameter(name, lo, hi, unit, "log10", nominal, description.format(t=target))
+    return Parameter(name, lo, hi, unit.format(u=sfx or target), "log10", nominal, description.format(t=target))
 
 
 def _haldane(spec: ModelSpec, target: str, opts: dict[str, Any]) -> ModelSpec:

@@ -257,3 +257,16 @@ def test_a_rate_that_is_not_real_at_the_generic_points_gives_no_role_instead_of_
     assert set(roles(spec)) == {"biomass", "substrates", "products", "growth_rates"}
     for effect in EFFECTS.values():
         assert isinstance(effect.targets(spec), list)
+
+
+def test_a_new_parameter_s_unit_names_the_model_s_own_states():
+    """A yield or maintenance coefficient is per gram of the model's own product or substrate (the
+    yeast/ethanol model's ethanol m_E and glucose m_G), not the case study's P and S."""
+    from igbt_core.benchmarks.design import yeast
+
+    spec = yeast()
+    alpha = apply_effect(spec, "growth_associated_product", "m_E").parameters[-1]
+    m_s = apply_effect(spec, "maintenance", "m_G").parameters[-1]
+    assert (alpha.name, alpha.unit) == ("alpha_E", "g_E/g_X")
+    assert (m_s.name, m_s.unit) == ("m_sG", "g_G/(g_X h)")
+    assert apply_effect(fedbatch(), "growth_associated_product", "m_P").parameters[-1].unit == "g_P/g_X"

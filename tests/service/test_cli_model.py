@@ -108,18 +108,22 @@ def test_check_with_known_initial_conditions(tmp_path: Path, capsys: pytest.Capt
 def test_check_reports_what_the_structural_analysis_cannot_decide(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    """sqrt(S - 3) is complex at the analysis' random points in [0.5, 2]: reported, no traceback."""
+    """sqrt(S - 3) is complex at the analysis' random points in [0.5, 2]: S's role cannot be
+    decided there, so S gets none (no substrate, no maintenance target) and the rest is analysed
+    as usual — no error, no traceback."""
     data = json.loads(_yeast(tmp_path).read_text())
     data["derivatives"]["S"] = "-mu*X*sqrt(S - 3)/Y_XS + F*S_in"
     path = _bad(tmp_path, "odd.json", json.dumps(data))
     code, out, err = _run(capsys, *CHECK, str(path), "--json")
     assert code == 0 and err == ""
     report = json.loads(out)
-    assert "complex" in report["roles"]["error"]
-    assert "complex" in report["effects"]["maintenance"]["not_analysed"]["S"]
+    assert "error" not in report["roles"]
+    assert report["roles"]["substrates"] == ["N"] and report["roles"]["biomass"] == ["X"]
+    assert report["effects"]["maintenance"]["targets"] == ["N"]
+    assert report["effects"]["maintenance"]["not_analysed"] == {}
     assert report["effects"]["death"]["targets"] == ["X"]
     code, out, _ = _run(capsys, *CHECK, str(path))
-    assert code == 0 and "not found: TypeError: Cannot convert complex to float" in out
+    assert code == 0 and "TypeError" not in out
 
 
 def _bad(tmp_path: Path, name: str, text: str) -> Path:
