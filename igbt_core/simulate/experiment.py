@@ -120,8 +120,21 @@ def initial_state_vector(system: SymbolicSystem, experiment: Experiment) -> np.n
         x0[num.name] = value * scale
     missing = [n for n in names if n not in x0]
     if missing:
-        raise ExperimentError("initial value missing", field=f"initial_state.{missing[0]}")
+        raise _missing(system, missing[0], given_concentrations=bool(pending))
     return np.array([x0[n] for n in names], dtype=float)
+
+
+def _missing(system: SymbolicSystem, state: str, *, given_concentrations: bool) -> ExperimentError:
+    """The error for a state without an initial value, named the way the experiment gives its
+    initial state: where concentrations were given and an output is that state per volume
+    (``c_E = m_E/V``), the concentration is the field at fault, with the mass as the alternative."""
+    if given_concentrations:
+        for out, expr in zip(system.output_names, system.outputs, strict=True):
+            num, den = sp.fraction(sp.together(expr))
+            if isinstance(num, sp.Symbol) and num.name == state and den != 1:
+                return ExperimentError(f"initial value missing: give {out} (or the mass {state})",
+                                       field=f"initial_state.{out}")
+    return ExperimentError("initial value missing", field=f"initial_state.{state}")
 
 
 def segments(

@@ -138,3 +138,14 @@ def test_put_experiment_id_mismatch(env: Env) -> None:
     r = env.client.put("/experiments/AV1", json={**EXPERIMENT, "id": "AV2"}, headers=env.h())
     assert_error(r, 422, "validation_error", "id")
     assert env.snapshot() == before
+
+
+def test_a_missing_initial_value_is_named_as_the_experiment_gives_its_state(env: Env) -> None:
+    """Concentrations given with V but one missing: the field is that concentration (c_P), not the
+    mass state behind it; with masses given, the mass."""
+    before = env.snapshot()
+    conc = _exp(initial_state={"c_S": 20.0, "c_X": 2.0, "V": 1.0})
+    assert_error(env.post("/experiments", conc), 422, "validation_error", "initial_state.c_P")
+    masses = _exp(initial_state={"m_S": 20.0, "m_X": 2.0, "V": 1.0})
+    assert_error(env.post("/experiments", masses), 422, "validation_error", "initial_state.m_P")
+    assert env.snapshot() == before
