@@ -1,7 +1,8 @@
-"""Experiment design for precision (D, A, E, Ds) and model discrimination (Buzzi-Ferraris).
+"""Experiment design for precision (D, A, E, Ds) and model discrimination (an ensemble search by
+default, Buzzi-Ferraris on request; the agreement gap of jointly refitted rivals for the final choice).
 
 Entry point :func:`design_experiment`; objectives :func:`precision_objective` and
-:class:`DiscriminationObjective` (rivals from :func:`rival`); the decision variables
+:func:`discrimination_objective` (rivals from :func:`rival`); the decision variables
 :class:`DesignSpace`; :class:`Constraints`; the answer :class:`DesignResult`.
 """
 
