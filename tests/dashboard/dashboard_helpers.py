@@ -6,6 +6,7 @@ from __future__ import annotations
 import os
 import sys
 from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -73,17 +74,27 @@ class Stack:
         return ack.revision
 
 
-def start_stack(tmp: Path) -> Iterator[Stack]:
-    """A study with AV1 (whole run) and AV2 (up to 60 h) streamed in, and its first estimate."""
+@contextmanager
+def _served_study(tmp: Path, name: str) -> Iterator[Stack]:
+    """A study with write and read keys, served on loopback with its in-process worker (threads)."""
     database_url = f"sqlite:///{tmp}/igbt.db"
     settings = Settings(database_url=database_url)
-    study = create_study(settings, "dashboard", CONFIG)
+    study = create_study(settings, name, CONFIG)
     write_key, read_key = create_key(settings, study, "write"), create_key(settings, study, "read")
     env = service_env(database_url, IGBT_COMPUTE_ISOLATION="thread", IGBT_WORKER_POLL_SECONDS="0.1")
     server = Server(env, tmp / "server.log").start()
     client = Client(server.url, write_key, timeout=120.0)
     try:
-        stack = Stack(server, write_key, read_key, client)
+        yield Stack(server, write_key, read_key, client)
+    finally:
+        client.close()
+        server.stop()
+
+
+def start_stack(tmp: Path) -> Iterator[Stack]:
+    """A study with AV1 (whole run) and AV2 (up to 60 h) streamed in, and its first estimate."""
+    with _served_study(tmp, "dashboard") as stack:
+        client = stack.client
         for exp in experiments():
             if exp.id in ("AV1", "AV2"):
                 body = exp.to_json()
@@ -97,9 +108,6 @@ def start_stack(tmp: Path) -> Iterator[Stack]:
         estimate = client.estimate.wait(stack.revision, timeout=180.0)
         assert estimate.status == "ok", (estimate.status, estimate.error)
         yield stack
-    finally:
-        client.close()
-        server.stop()
 
 
 # a plant with hidden Pirt maintenance in two substrate-limited fed-batches: maintenance(m_S) and death(m_X)
@@ -142,15 +150,8 @@ def maintenance_data(seed: int) -> tuple[list[dict[str, Any]], dict[str, list[di
 def start_maintenance_stack(tmp: Path, seed: int = 1) -> Iterator[Stack]:
     """A study of the fedbatch model on the maintenance plant's F1, F2 (fit) and V1 (validation), an
     estimate after each experiment's data."""
-    database_url = f"sqlite:///{tmp}/igbt.db"
-    settings = Settings(database_url=database_url)
-    study = create_study(settings, "maintenance", CONFIG)
-    write_key, read_key = create_key(settings, study, "write"), create_key(settings, study, "read")
-    env = service_env(database_url, IGBT_COMPUTE_ISOLATION="thread", IGBT_WORKER_POLL_SECONDS="0.1")
-    server = Server(env, tmp / "server.log").start()
-    client = Client(server.url, write_key, timeout=120.0)
-    try:
-        stack = Stack(server, write_key, read_key, client)
+    with _served_study(tmp, "maintenance") as stack:
+        client = stack.client
         bodies, rows = maintenance_data(seed)
         for body in bodies:  # one experiment after the other, each with its estimate: the error history
             client.experiments.create(body)
@@ -158,9 +159,6 @@ def start_maintenance_stack(tmp: Path, seed: int = 1) -> Iterator[Stack]:
             estimate = client.estimate.wait(stack.revision, timeout=180.0)
             assert estimate.status == "ok", (estimate.status, estimate.error)
         yield stack
-    finally:
-        client.close()
-        server.stop()
 
 
 def launch(playwright: Any, profile: Path) -> Any:
