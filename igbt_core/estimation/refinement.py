@@ -79,6 +79,21 @@ class RefinementResult:
         return 10.0**self.x
 
 
+def non_finite_residuals_message(problem: Problem, out: tuple[np.ndarray, np.ndarray] | None, limit: int = 5) -> str:
+    """What to say when the residuals at the start are not finite: the measurements at fault
+    (experiment, t, output, value, σ), at most ``limit`` of them, so the data can be excluded."""
+    if out is None:
+        return "residuals are not finite in the initial point"
+    bad = np.flatnonzero(~np.isfinite(out[0]))
+    parts = []
+    for k in bad[:limit]:
+        exp = problem.fit_experiments[int(problem.e_idx[k])]
+        parts.append(f"{exp.id} t={exp.t_out[int(problem.t_idx[k])]:g} {problem.output_names[int(problem.o_idx[k])]}"
+                     f" value={problem.y_meas[k]:g} sigma={problem.sigma[k]:g}")
+    more = f" and {bad.size - limit} more" if bad.size > limit else ""
+    return f"residuals are not finite at {bad.size} measurement(s): {'; '.join(parts)}{more}"
+
+
 def _best_or(tracker: Tracker, x0: np.ndarray) -> np.ndarray:
     return tracker.best_x if tracker.best_x is not None else x0
 
@@ -152,6 +167,10 @@ def local_refine(
                 phi = math.inf
         except _BudgetExhaustedError:
             x, status, phi = _best_or(tracker, x0), "budget exhausted", tracker.best_phi
+        except ValueError as exc:  # scipy: "Residuals are not finite in the initial point"
+            if "not finite" not in str(exc):
+                raise
+            raise ValueError(non_finite_residuals_message(problem, next(iter(last.values()), None))) from None
     elif solver == "gradient":
 
         def fg(x: np.ndarray) -> tuple[float, np.ndarray]:

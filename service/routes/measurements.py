@@ -12,9 +12,10 @@ from fastapi.responses import JSONResponse
 from sqlalchemy.orm import Session
 
 from .. import jobs, store
-from ..deps import CommitterDep, MetricsDep, ReadAuth, SessionDep, SettingsDep, WriteAuth
+from ..deps import CommitterDep, MetricsDep, ModelsDep, ReadAuth, SessionDep, SettingsDep, WriteAuth
 from ..errors import IdempotencyConflictError, InputValidationError, PayloadTooLargeError, error_responses
 from ..schemas import MeasurementPublic, MeasurementsAccepted, MeasurementsCreate, MeasurementsPublic
+from ..validation import T_MAX, check_measurement, measurement_limits
 from ._common import experiment_or_404, spec_of, wake_worker
 
 router = APIRouter(prefix="/experiments", tags=["measurements"], responses=error_responses(422))
@@ -32,7 +33,7 @@ def _fingerprint(experiment_id: str, body: MeasurementsCreate) -> str:
 @router.post("/{experiment_id}/measurements", status_code=status.HTTP_202_ACCEPTED,
              response_model=MeasurementsAccepted, responses=error_responses(400, 401, 403, 404, 409, 413, 422))
 def post_measurements(experiment_id: str, body: MeasurementsCreate, principal: WriteAuth, committer: CommitterDep,
-                      settings: SettingsDep, metrics: MetricsDep, request: Request,
+                      settings: SettingsDep, metrics: MetricsDep, models: ModelsDep, request: Request,
                       idempotency_key: IdempotencyKey = None) -> JSONResponse:
     """Append measurements. Answers 202 only after they are committed. Identical measurements
     (same experiment, t, output, value) are stored once and counted as ``duplicates``; with an
@@ -55,7 +56,9 @@ def post_measurements(experiment_id: str, body: MeasurementsCreate, principal: W
                                                    field="Idempotency-Key")
                 return record.response, record.status_code, {"Idempotent-Replayed": "true"}, 0
         exp = experiment_or_404(session, study.id, experiment_id)
-        outputs = set(spec_of(session, study)["outputs"])
+        spec = spec_of(session, study)
+        outputs = set(spec["outputs"])
+        limits = measurement_limits(spec, study.config.get("noise"), exp.initial_state, exp.constants, models=models)
         for i, m in enumerate(body.measurements):
             if m.output not in outputs:
                 raise InputValidationError(f"unknown output {m.output!r}; the model has {', '.join(sorted(outputs))}",
@@ -63,6 +66,9 @@ def post_measurements(experiment_id: str, body: MeasurementsCreate, principal: W
             if m.t < exp.t0:
                 raise InputValidationError(f"before the experiment starts (t0={exp.t0:g})",
                                            field=f"measurements[{i}].t")
+            if m.t > T_MAX:
+                raise InputValidationError(f"times must lie within ±{T_MAX:g} h", field=f"measurements[{i}].t")
+            check_measurement(limits, f"measurements[{i}]", m.output, m.value, m.sigma)
         seen = store.existing_measurement_keys(session, exp.pk, (m.t for m in body.measurements))
         rows = []
         for m in body.measurements:
