@@ -7,13 +7,15 @@ from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 
 from fastapi import FastAPI
+from starlette.middleware.gzip import GZipMiddleware
 
 from . import jobs
 from .admin import ensure_study
-from .changes import ChangeFeed, PgListener
+from .changes import ChangeFeed, PgListener, SingleFlight, SqliteWatcher
 from .compute import default_config
 from .db import is_sqlite, make_engine, make_sessionmaker, run_migrations
 from .errors import install_error_handlers
+from .estimates import GZIP_MIN_BYTES, EstimateCache
 from .executor import ComputeExecutor
 from .ingest import GroupCommitter
 from .logs import configure_logging
@@ -63,6 +65,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         listener = PgListener(settings.database_url, app.state.changes).start() if not is_sqlite(engine) else None
         app.state.pg_listener = listener
+        # SQLite: a change made by another process (a separate `igbt worker`) reaches the waiters through this
+        watcher = (SqliteWatcher(engine, read_sessions, app.state.changes, settings.long_poll_interval_seconds).start()
+                   if is_sqlite(engine) and engine.url.database not in (None, "", ":memory:") else None)
         if settings.inprocess_worker:
             # two lanes when diagnosis has its own: a long diagnosis (or design) never delays re-identification
             lanes: list[tuple[str, ...] | None] = (
@@ -83,6 +88,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         finally:
             if listener is not None:
                 listener.stop()
+            if watcher is not None:
+                watcher.stop()
             for w in app.state.workers:
                 w.stop()
             app.state.workers, app.state.worker = [], None
@@ -101,6 +108,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.state.worker = None
     app.state.workers = []
     app.state.changes = ChangeFeed()
+    app.state.flights = SingleFlight()  # waiters woken by one change read the store once
+    app.state.estimate_cache = EstimateCache()  # serialised estimates, one per study
     # what the app owns (no module-level registries): the predictor's compute process, the group
     # committer of measurement ingest, and the cache of parsed specs
     app.state.predictor = ComputeExecutor(settings.compute_isolation)
@@ -115,6 +124,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.include_router(__import__(f"{__package__}.dashboard", fromlist=["router"]).router)  # GET / (dashboard)
     app.include_router(__import__(f"{__package__}.api_docs", fromlist=["router"]).router)  # GET /docs
     app.add_middleware(BodyLimitMiddleware, max_bytes=settings.max_body_bytes)
+    # large answers compressed (in a thread); event streams and already-compressed answers pass as they are
+    app.add_middleware(GZipMiddleware, minimum_size=GZIP_MIN_BYTES, compresslevel=6)
     app.add_middleware(RequestLogMiddleware, metrics=metrics)
     return app
 

@@ -1,4 +1,4 @@
-"""``igbt bench {simulate,service,improve,scaling,design,calibration,cli}``: figures with a baseline
+"""``igbt bench {simulate,service,improve,scaling,design,calibration,cli,waiting}``: figures with a baseline
 measured in the same run."""
 
 from __future__ import annotations
@@ -170,6 +170,33 @@ def _cli(args: argparse.Namespace) -> tuple[dict[str, Any], Callable[[dict[str, 
     return bench_cli(repeats=args.repeats), human_cli
 
 
+# ----------------------------------------------------------------------------- waiting
+def _human_waiting(d: dict[str, Any]) -> str:
+    def row(name: str, r: dict[str, Any]) -> list[str]:
+        lines = [f"  {name} ({r['ref']}; estimate {r['estimate_bytes'] / 1e6:.2f} MB):"]
+        for phase in ("idle", "loaded"):
+            for route in ("healthz", "study"):
+                p = r[phase][route]
+                lines.append(f"    {phase:<6} /{route:<8}" + (" no answer" if p is None else
+                             f" p50 {p['p50_ms']:8.1f} ms  p99 {p['p99_ms']:8.1f} ms  max {p['max_ms']:8.1f} ms"
+                             f"  (n {p['n']})"))
+        lines.append(f"    failed samples {r['loaded']['failed']}; load {r['load']}")
+        return lines
+
+    head = (f"{d['polls']} idle long-polls + {d['streams']} event streams, {d['experiments']} experiments,"
+            f" {d['seconds']:g} s of samples:")
+    rows = [*(row("before", d["baseline"]) if "baseline" in d else []), *row("after", d["current"])]
+    return "\n".join([head, *rows])
+
+
+def _waiting(args: argparse.Namespace) -> tuple[dict[str, Any], Callable[[dict[str, Any]], str]]:
+    from service.bench_waiting import bench_waiting
+
+    data = bench_waiting(polls=args.polls, streams=args.streams, experiments=args.experiments,
+                         seconds=args.seconds, baseline_ref=args.baseline_ref)
+    return data, _human_waiting
+
+
 #: benchmark name → runner returning (JSON result, human formatter); the order is the CLI's
 _BENCHMARKS: dict[str, Callable[[argparse.Namespace], tuple[dict[str, Any], Callable[[dict[str, Any]], str]]]] = {
     "simulate": _simulate,
@@ -179,6 +206,7 @@ _BENCHMARKS: dict[str, Callable[[argparse.Namespace], tuple[dict[str, Any], Call
     "design": _design,
     "calibration": _calibration,
     "cli": _cli,
+    "waiting": _waiting,
 }
 
 
@@ -198,6 +226,11 @@ def add_parser(sub: Any) -> argparse.ArgumentParser:
     p.add_argument("--seeds", type=int, default=30, help="(calibration) noise seeds per design")
     p.add_argument("--rtol", type=float, default=1e-6)
     p.add_argument("--atol", type=float, default=1e-8)
+    p.add_argument("--polls", type=int, default=1000, help="(waiting) idle long-polls")
+    p.add_argument("--streams", type=int, default=100, help="(waiting) dashboard event streams")
+    p.add_argument("--experiments", type=int, default=3, help="(waiting) experiments in the stored estimate")
+    p.add_argument("--seconds", type=float, default=20.0, help="(waiting) seconds of latency samples")
+    p.add_argument("--baseline-ref", default=None, help="(waiting) commit measured first, from a git worktree")
     p.add_argument("--json", action="store_true")
     return p
 

@@ -36,6 +36,7 @@ from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import FileResponse, HTMLResponse, JSONResponse, Response, StreamingResponse
 from sqlalchemy import func, select
 
+from ..changes import DisconnectWatch
 from ..db import read_session
 from ..deps import ReadAuth, SettingsDep
 from ..errors import NotFoundError, UnavailableError
@@ -172,30 +173,36 @@ def _design_state(session: Any, study_id: str) -> str | None:
 
 @router.get("/dashboard/events")
 async def events(request: Request, principal: ReadAuth, settings: SettingsDep) -> StreamingResponse:
-    """Server-sent events: ``state`` now and on every change, a comment line as heartbeat."""
-    changes = request.app.state.changes
-    first = await run_in_threadpool(study_state, request, principal.study_id)
-    interval = max(settings.long_poll_interval_seconds, 0.25)
+    """Server-sent events: ``state`` now and on every change, a comment line as heartbeat. Between
+    changes the stream does nothing: it sleeps on the study's change feed (the streams of a study
+    woken by one change read its state once between them)."""
+    changes, flights, study_id = request.app.state.changes, request.app.state.flights, principal.study_id
+    since = changes.version(study_id)
+    first = await flights.run(("dashboard-state", study_id, since), study_state, request, study_id)
     lifetime = max(settings.long_poll_max_seconds, 1.0)
 
     async def stream() -> AsyncIterator[str]:
+        nonlocal since
         last = first
         yield f"retry: 2000\nevent: state\ndata: {json.dumps(first)}\n\n"
         started = beat = time.monotonic()
-        since = -1  # the first pass re-reads at once (a change between ``first`` and here)
-        while time.monotonic() - started < lifetime:
-            if since >= 0:  # wake on a change of this study; the interval is the fallback poll
-                await changes.wait(principal.study_id, since, interval)
-            if await request.is_disconnected():
-                return
-            since = changes.version(principal.study_id)
-            state = await run_in_threadpool(study_state, request, principal.study_id)
-            if state != last:
-                last, beat = state, time.monotonic()
-                yield f"event: state\ndata: {json.dumps(state)}\n\n"
-            elif time.monotonic() - beat >= _HEARTBEAT_SECONDS:
-                beat = time.monotonic()
-                yield ": heartbeat\n\n"
+        async with DisconnectWatch(request.receive) as client:
+            while (now := time.monotonic()) < started + lifetime:
+                timeout = min(started + lifetime, beat + _HEARTBEAT_SECONDS) - now
+                await changes.wait(study_id, since, timeout, until=client.gone)
+                if client.gone.is_set():
+                    return
+                version = changes.version(study_id)
+                if version != since:
+                    since = version
+                    state = await flights.run(("dashboard-state", study_id, version), study_state, request, study_id)
+                    if state != last:
+                        last, beat = state, time.monotonic()
+                        yield f"event: state\ndata: {json.dumps(state)}\n\n"
+                        continue
+                if time.monotonic() - beat >= _HEARTBEAT_SECONDS:
+                    beat = time.monotonic()
+                    yield ": heartbeat\n\n"
 
     return StreamingResponse(stream(), media_type="text/event-stream",
                              headers={"Cache-Control": "no-cache", "X-Accel-Buffering": "no"})
@@ -221,7 +228,7 @@ def effect_library(request: Request, study_id: str) -> dict[str, Any]:
         assert mv is not None
         spec, version = dict(mv.spec), mv.version
     try:
-        data = _library(json.dumps(spec, sort_keys=True))
+        data = _library(json.dumps(spec))  # key order kept: rates are evaluated in order
     except ImportError:
         raise UnavailableError("the effect library (igbt_core) is not installed on this server") from None
     return {"model_version": version, "data": data, "count": len(data)}

@@ -12,12 +12,13 @@ from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import Response
 
 from .. import jobs, store
+from ..changes import DisconnectWatch
 from ..db import read_session, write_session
 from ..deps import ReadAuth, SettingsDep
 from ..diagnosis_schemas import DiagnosticsPublic
 from ..errors import NoEstimateError, error_responses
 from ..schemas import JobPublic
-from ._common import change_version, wait_for_change, wake_worker
+from ._common import wake_worker
 
 router = APIRouter(tags=["diagnostics"], responses=error_responses(422))
 
@@ -91,12 +92,24 @@ async def get_diagnostics(request: Request, principal: ReadAuth, settings: Setti
     ``long_poll_max_seconds``). ``409 no_estimate`` when the current model version has no ok
     estimate and none is being computed."""
     deadline = time.monotonic() + min(wait, settings.long_poll_max_seconds)
-    while True:
-        since = change_version(request, principal.study_id)
-        body, enqueue = await run_in_threadpool(load_diagnostics, request, principal.study_id)
+    changes, study_id = request.app.state.changes, principal.study_id
+
+    async def read() -> tuple[int, dict[str, Any]]:
+        since = changes.version(study_id)
+        body, enqueue = await run_in_threadpool(load_diagnostics, request, study_id)
         if enqueue is not None:
-            await run_in_threadpool(_enqueue, request, principal.study_id, enqueue)
-            body, _ = await run_in_threadpool(load_diagnostics, request, principal.study_id)
-        if body["status"] != "pending" or time.monotonic() >= deadline or await request.is_disconnected():
-            return public_response(body)
-        await wait_for_change(request, principal.study_id, since, deadline)
+            await run_in_threadpool(_enqueue, request, study_id, enqueue)
+            body, _ = await run_in_threadpool(load_diagnostics, request, study_id)
+        return since, body
+
+    since, body = await read()
+    if body["status"] != "pending" or time.monotonic() >= deadline:
+        return public_response(body)
+    async with DisconnectWatch(request.receive) as client:  # no work until the study changes
+        while True:
+            await changes.wait(study_id, since, deadline - time.monotonic(), until=client.gone)
+            if client.gone.is_set():
+                return public_response(body)
+            since, body = await read()
+            if body["status"] != "pending" or time.monotonic() >= deadline:
+                return public_response(body)

@@ -1,4 +1,5 @@
-"""``GET /estimate`` (long-poll) and ``POST /experiments/{id}/predict``."""
+"""``GET /estimate`` (long-poll, served from :mod:`service.estimates`' cache) and
+``POST /experiments/{id}/predict``."""
 
 from __future__ import annotations
 
@@ -9,40 +10,38 @@ from typing import Annotated
 
 from fastapi import APIRouter, Query, Request
 from fastapi.concurrency import run_in_threadpool
+from fastapi.responses import Response
 
 from igbt_core.errors import IgbtError
 
 from .. import store
+from ..changes import DisconnectWatch
 from ..compute import PredictInput, run_predict, study_config
 from ..db import read_session
 from ..deps import PredictorDep, ReadAuth, SettingsDep
 from ..errors import ComputeTimeoutError, InputValidationError, NoEstimateError, error_responses
-from ..estimates import prediction_inputs
-from ..schemas import EstimatePublic, JobPublic, PredictPublic, PredictRequest
+from ..estimates import EstimateSnapshot, estimate_snapshot, prediction_inputs
+from ..schemas import EstimatePublic, PredictPublic, PredictRequest
 from ..validation import check_past_unchanged, validate_experiment
-from ._common import change_version, experiment_or_404, spec_of, wait_for_change
+from ._common import experiment_or_404, spec_of
 
 router = APIRouter(tags=["estimate"], responses=error_responses(422))
 log = logging.getLogger("igbt.service")
 
 
-def load_estimate(request: Request, study_id: str) -> EstimatePublic:
-    """The estimate for the study's current model version (``pending`` if none yet): the stored body
-    (any shape ever stored) plus bookkeeping, validated against the response model."""
-    with read_session(request.app.state.read_sessions) as session:
-        study = store.get_study(session, study_id)
-        assert study is not None
-        est = store.latest_estimate(session, study_id, study.model_version)
-        row = store.latest_job(session, study_id)
-        job = JobPublic.model_validate(row) if row else None
-        if est is None:
-            return EstimatePublic(revision=None, data_revision=study.revision, status="pending",
-                                  model_version=study.model_version, stale=study.revision > 0, job=job)
-        body = dict(est.body) if isinstance(est.body, dict) else {}
-        body.update(revision=est.revision, data_revision=study.revision, status=est.status,
-                    model_version=est.model_version, stale=est.revision < study.revision, error=est.error,
-                    job=job, created_at=est.created_at)
-        return EstimatePublic.model_validate(body)
+def _answer(request: Request, snapshot: EstimateSnapshot) -> Response:
+    """The snapshot's JSON, gzip-compressed when the client accepts it and it is large."""
+    headers = {"Vary": "Accept-Encoding"}
+    if snapshot.gzip is not None and "gzip" in request.headers.get("accept-encoding", ""):
+        return Response(snapshot.gzip, media_type="application/json", headers=headers | {"Content-Encoding": "gzip"})
+    return Response(snapshot.body, media_type="application/json", headers=headers)
+
+
+async def _snapshot(request: Request, study_id: str, since: int) -> EstimateSnapshot:
+    """The study's estimate as served; the requests that saw change version ``since`` share one read."""
+    state = request.app.state
+    return await state.flights.run(("estimate", study_id, since), estimate_snapshot,
+                                   state.read_sessions, state.estimate_cache, study_id)
 
 
 @router.get("/estimate", response_model=EstimatePublic, responses=error_responses(401, 422))
@@ -51,18 +50,31 @@ async def get_estimate(request: Request, principal: ReadAuth, settings: Settings
                                                                  description="wait until revision ≥ this")] = None,
                        wait: Annotated[float, Query(ge=0, le=3600, allow_inf_nan=False,
                                                     description="seconds to long-poll (capped)")] = 0.0,
-                       ) -> EstimatePublic:
+                       ) -> Response:
     """The current estimate. With ``min_revision=R&wait=S`` waits up to S seconds (capped at
     ``long_poll_max_seconds``) until the estimate reflects data revision R; on timeout it returns
-    the latest estimate as it is (check ``revision``)."""
+    the latest estimate as it is (check ``revision``). A waiting request does nothing until the
+    study changes (see :mod:`service.changes`). Large answers are gzip-compressed when accepted."""
     deadline = time.monotonic() + min(wait, settings.long_poll_max_seconds)
-    while True:
-        since = change_version(request, principal.study_id)
-        estimate = await run_in_threadpool(load_estimate, request, principal.study_id)
-        reached = min_revision is None or (estimate.revision is not None and estimate.revision >= min_revision)
-        if reached or time.monotonic() >= deadline or await request.is_disconnected():
-            return estimate
-        await wait_for_change(request, principal.study_id, since, deadline)
+    changes = request.app.state.changes
+    study_id = principal.study_id
+
+    def reached(snapshot: EstimateSnapshot) -> bool:
+        return min_revision is None or (snapshot.revision is not None and snapshot.revision >= min_revision)
+
+    since = changes.version(study_id)
+    snapshot = await _snapshot(request, study_id, since)
+    if reached(snapshot) or time.monotonic() >= deadline:
+        return _answer(request, snapshot)
+    async with DisconnectWatch(request.receive) as client:
+        while True:
+            await changes.wait(study_id, since, deadline - time.monotonic(), until=client.gone)
+            if client.gone.is_set():
+                return _answer(request, snapshot)
+            since = changes.version(study_id)
+            snapshot = await _snapshot(request, study_id, since)
+            if reached(snapshot) or time.monotonic() >= deadline:
+                return _answer(request, snapshot)
 
 
 def _predict_input(request: Request, study_id: str, experiment_id: str,
