@@ -121,9 +121,15 @@ class ExperimentInputs(Base):
 
 
 class Measurement(Base):
+    """A measured value. An excluded row stays (the audit trail): ``excluded_*`` say who (key id and
+    label), when, why and at which data revision; a correction is a new row that ``supersedes``
+    the old one (``superseded_by`` on the old row)."""
+
     __tablename__ = "measurements"
     __table_args__ = (
-        UniqueConstraint("experiment_pk", "t", "output", "value", name="uq_measurements_dedup"),
+        # dedup over rows in use; ingest also counts an excluded row's (t, output, value) as a duplicate
+        Index("uq_measurements_dedup", "experiment_pk", "t", "output", "value", unique=True,
+              sqlite_where=text("excluded_at IS NULL"), postgresql_where=text("excluded_at IS NULL")),
         Index("ix_measurements_exp_t", "experiment_pk", "t"),
     )
 
@@ -135,6 +141,13 @@ class Measurement(Base):
     sigma: Mapped[float | None] = mapped_column(Float, nullable=True)
     revision: Mapped[int] = mapped_column(Integer)
     created_at: Mapped[datetime] = mapped_column(Timestamp, default=utcnow)
+    excluded_at: Mapped[datetime | None] = mapped_column(Timestamp, nullable=True)
+    excluded_by: Mapped[str | None] = mapped_column(String(32), nullable=True)  # key id
+    excluded_by_label: Mapped[str | None] = mapped_column(String(200), nullable=True)
+    exclusion_reason: Mapped[str | None] = mapped_column(Text, nullable=True)
+    excluded_revision: Mapped[int | None] = mapped_column(Integer, nullable=True)
+    superseded_by: Mapped[int | None] = mapped_column(Integer, nullable=True)  # the correcting measurement's pk
+    supersedes: Mapped[int | None] = mapped_column(Integer, nullable=True)  # the corrected measurement's pk
 
 
 class IdempotencyRecord(Base):

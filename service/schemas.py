@@ -17,7 +17,8 @@ __all__ = [
     "EffectRequest", "ErrorDetail",
     "ErrorResponse", "EstimatePublic", "ExperimentCreate", "ExperimentPublic", "ExperimentUpdate", "ExperimentsPublic",
     "ExplorationPublic", "HealthPublic", "InputsHistoryPublic", "InputsUpdate", "InputsVersionPublic",
-    "JobPublic", "MIdPublic", "MeasurementIn", "MeasurementPublic", "MeasurementsAccepted",
+    "JobPublic", "MIdPublic", "MeasurementChangePublic", "MeasurementCorrect", "MeasurementExclude",
+    "MeasurementIn", "MeasurementPublic", "MeasurementsAccepted",
     "MeasurementsCreate", "MeasurementsPublic", "ModelChangePublic", "ModelPublic", "ModelVersionPublic",
     "ModelVersionsPublic", "NoiseIn", "ParameterEstimate", "PredictPublic", "PredictRequest",
     "ReadyPublic",
@@ -195,20 +196,78 @@ class MeasurementsAccepted(BaseModel):
 
 
 class MeasurementPublic(_Out):
+    """A stored measurement. An excluded one stays listed with its audit fields (who: the key id
+    and its label; when; why; the data revision the exclusion created); a correction ``supersedes``
+    the measurement it replaces, which is excluded with ``superseded_by`` set."""
+
+    id: int = Field(validation_alias=AliasChoices("id", "pk"), description="measurement id (for exclude/correct)")
     t: float
     output: str
     value: float
     sigma: float | None
-    revision: int
+    revision: int = Field(description="the data revision that stored it")
+    excluded: bool = Field(False, description="true: estimation ignores it")
+    excluded_at: UtcDatetime | None = None
+    excluded_by: str | None = Field(None, description="id of the key that excluded it")
+    excluded_by_label: str | None = Field(None, description="that key's label at the time")
+    exclusion_reason: str | None = None
+    excluded_revision: int | None = Field(None, description="the data revision the exclusion created")
+    superseded_by: int | None = Field(None, description="id of the correcting measurement")
+    supersedes: int | None = Field(None, description="id of the measurement this one corrects")
+
+
+_MEAS_EXAMPLE: Any = {"id": 1, "t": 3.0, "output": "c_S", "value": 25.58, "sigma": None, "revision": 1,
+                      "excluded": False, "excluded_at": None, "excluded_by": None, "excluded_by_label": None,
+                      "exclusion_reason": None, "excluded_revision": None, "superseded_by": None,
+                      "supersedes": None}
 
 
 class MeasurementsPublic(BaseModel):
-    model_config = ConfigDict(json_schema_extra={"examples": [{"experiment_id": "AV1", "count": 1, "data": [
-        {"t": 3.0, "output": "c_S", "value": 25.58, "sigma": None, "revision": 1}]}]})
+    model_config = ConfigDict(json_schema_extra={"examples": [{"experiment_id": "AV1", "count": 1,
+                                                               "data": [_MEAS_EXAMPLE]}]})
 
     experiment_id: str
     data: list[MeasurementPublic]
     count: int
+
+
+Reason = Annotated[str, StringConstraints(min_length=1, max_length=2000, strip_whitespace=True)]
+
+
+class MeasurementExclude(_In):
+    """Why the measurement is excluded (kept in the audit trail)."""
+
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False, strict=True, json_schema_extra={
+        "examples": [{"reason": "sample mislabelled: it was AV2's"}]})
+
+    reason: Reason
+
+
+class MeasurementCorrect(_In):
+    """The corrected value (and σ; ``null``: the noise model) of a measurement, and why."""
+
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False, strict=True, json_schema_extra={
+        "examples": [{"value": 3.59, "sigma": None, "reason": "transcription error: 35.9 was 3.59"}]})
+
+    value: FiniteFloat
+    sigma: PositiveFloat | None = Field(None, description="standard deviation; default from the noise model")
+    reason: Reason
+
+
+class MeasurementChangePublic(BaseModel):
+    """An exclusion or a correction: the new data revision (a refit is queued), the excluded row
+    with its audit fields and, for a correction, the new measurement."""
+
+    model_config = ConfigDict(json_schema_extra={"examples": [{
+        "revision": 8, "excluded": _MEAS_EXAMPLE | {
+            "excluded": True, "excluded_at": "2024-06-01T09:00:00Z", "excluded_by": "k_3fa9c01b2d4e",
+            "excluded_by_label": "lab", "exclusion_reason": "transcription error: 35.9 was 3.59",
+            "excluded_revision": 8, "superseded_by": 2},
+        "correction": _MEAS_EXAMPLE | {"id": 2, "value": 3.59, "revision": 8, "supersedes": 1}}]})
+
+    revision: int = Field(description="the study's data revision after the change")
+    excluded: MeasurementPublic
+    correction: MeasurementPublic | None = None
 
 
 # -------------------------------------------------------------------------------------- estimate

@@ -10,7 +10,7 @@ from collections.abc import Iterable, Sequence
 from datetime import datetime
 from typing import Any
 
-from sqlalchemy import delete, func, select, update
+from sqlalchemy import delete, func, or_, select, update
 from sqlalchemy.orm import Session
 
 from .models import (
@@ -29,9 +29,11 @@ from .models import (
 )
 
 __all__ = [
-    "ROLES", "add_experiment", "add_inputs_version", "add_measurements", "add_model_version", "bump_revision",
+    "ROLES", "add_experiment", "add_inputs_version", "add_measurement", "add_measurements", "add_model_version",
+    "bump_revision",
     "count_rows", "create_key", "create_study", "error_history", "estimates_by_version",
-    "existing_measurement_keys", "experiment_stats", "find_key", "get_diagnostics", "get_experiment",
+    "exclude_measurement", "existing_measurement_keys", "experiment_stats", "find_key", "get_diagnostics",
+    "get_experiment", "get_measurement",
     "get_idempotency", "get_model_version", "get_online_state", "get_study", "hash_secret", "inputs_history",
     "latest_estimate", "latest_ok_parameters", "list_experiments", "list_measurements", "list_model_versions",
     "lock_study", "model_version_of_revision", "put_diagnostics", "put_estimate", "put_idempotency",
@@ -185,20 +187,48 @@ def add_measurements(session: Session, exp_pk: int, rows: Sequence[tuple[float, 
     session.flush()
 
 
+def add_measurement(session: Session, exp_pk: int, t: float, output: str, value: float, sigma: float | None,
+                    revision: int, supersedes: int | None = None) -> Measurement:
+    """One new measurement (a correction: ``supersedes`` the pk of the row it replaces)."""
+    row = Measurement(experiment_pk=exp_pk, t=t, output=output, value=value, sigma=sigma, revision=revision,
+                      created_at=utcnow(), supersedes=supersedes)
+    session.add(row)
+    session.flush()
+    return row
+
+
+def get_measurement(session: Session, exp_pk: int, pk: int) -> Measurement | None:
+    return session.scalars(select(Measurement).where(Measurement.experiment_pk == exp_pk, Measurement.pk == pk)).first()
+
+
+def exclude_measurement(session: Session, row: Measurement, *, key_id: str | None, key_label: str | None,
+                        reason: str, revision: int, superseded_by: int | None = None) -> None:
+    """Mark ``row`` excluded (kept, with who, when, why and the data revision of the exclusion)."""
+    row.excluded_at, row.excluded_by, row.excluded_by_label = utcnow(), key_id, key_label
+    row.exclusion_reason, row.excluded_revision, row.superseded_by = reason, revision, superseded_by
+    session.flush()
+
+
 def list_measurements(session: Session, exp_pk: int, since_revision: int = 0) -> Sequence[Measurement]:
+    """Every stored row, excluded ones too; ``since_revision``: rows stored or excluded after it."""
     return session.scalars(
-        select(Measurement).where(Measurement.experiment_pk == exp_pk, Measurement.revision > since_revision)
+        select(Measurement).where(Measurement.experiment_pk == exp_pk,
+                                  or_(Measurement.revision > since_revision,
+                                      Measurement.excluded_revision > since_revision))
         .order_by(Measurement.t, Measurement.output, Measurement.pk)
     ).all()
 
 
 def study_measurements(session: Session, study_id: str, max_revision: int | None = None) -> list[tuple[Any, ...]]:
-    """``(exp_id, t, output, value, sigma)`` for every measurement of the study (stored at data
-    revision ≤ ``max_revision`` if given), time-sorted."""
+    """``(exp_id, t, output, value, sigma)`` for every measurement of the study in use (stored at
+    data revision ≤ ``max_revision`` if given, and not excluded by then), time-sorted."""
     q = (select(Experiment.exp_id, Measurement.t, Measurement.output, Measurement.value, Measurement.sigma)
          .join(Experiment, Experiment.pk == Measurement.experiment_pk).where(Experiment.study_id == study_id))
     if max_revision is not None:
-        q = q.where(Measurement.revision <= max_revision)
+        q = q.where(Measurement.revision <= max_revision,
+                    or_(Measurement.excluded_revision.is_(None), Measurement.excluded_revision > max_revision))
+    else:
+        q = q.where(Measurement.excluded_at.is_(None))
     rows = session.execute(q.order_by(Experiment.pk, Measurement.t, Measurement.output, Measurement.pk)).all()
     return [tuple(r) for r in rows]
 

@@ -197,30 +197,30 @@ def measurement_limits(spec_json: Mapping[str, Any], noise_json: Mapping[str, An
 
 def check_measurement(limits: MeasurementLimits, field: str, output: str, value: float,
                       sigma: float | None) -> None:
-    """Raise :class:`InputValidationError` naming ``{field}.value`` or ``{field}.sigma`` for an
-    implausible measurement (``field``: ``measurements[3]``)."""
+    """Raise :class:`InputValidationError` naming ``{field}value`` or ``{field}sigma`` for an
+    implausible measurement (``field``: a prefix, ``measurements[3].`` or empty)."""
     if abs(value) > limits.value_max:
         raise InputValidationError(
-            f"|value| above {limits.value_max:g}: no state of this experiment can reach it", field=f"{field}.value")
+            f"|value| above {limits.value_max:g}: no state of this experiment can reach it", field=f"{field}value")
     noise_sigma = None
     if limits.noise is not None and output in limits.noise.outputs:
         noise_sigma = float(limits.noise.sigma(output, value))
     if sigma is not None:
         if not (math.isfinite(sigma) and sigma > 0):
-            raise InputValidationError("must be a positive finite number", field=f"{field}.sigma")
+            raise InputValidationError("must be a positive finite number", field=f"{field}sigma")
         if sigma > MAGNITUDE_MAX:
-            raise InputValidationError(f"above {MAGNITUDE_MAX:g}", field=f"{field}.sigma")
+            raise InputValidationError(f"above {MAGNITUDE_MAX:g}", field=f"{field}sigma")
         floor = max(SIGMA_ABS_FLOOR, SIGMA_REL_FLOOR * noise_sigma if noise_sigma else 0.0)
         if sigma < floor:
             raise InputValidationError(
                 f"σ {sigma:g} is below the floor {floor:g} ({SIGMA_REL_FLOOR:g} × the noise model's σ at this "
-                f"value, at least {SIGMA_ABS_FLOOR:g})", field=f"{field}.sigma")
+                f"value, at least {SIGMA_ABS_FLOOR:g})", field=f"{field}sigma")
     if output in limits.nonnegative_outputs:
         spread = max(sigma or 0.0, noise_sigma or 0.0)
         if value < -NEGATIVE_SIGMAS * spread:
             raise InputValidationError(
                 f"{output} cannot be negative beyond the noise: {value:g} < −{NEGATIVE_SIGMAS:g}σ "
-                f"(σ = {spread:g})", field=f"{field}.value")
+                f"(σ = {spread:g})", field=f"{field}value")
 
 
 def _value_at(pieces: Pieces, t: float) -> float:

@@ -38,6 +38,7 @@ from ._models import InputsVersion as InputsVersion
 from ._models import Job as Job
 from ._models import Measurement as Measurement
 from ._models import MeasurementAck as MeasurementAck
+from ._models import MeasurementChange as MeasurementChange
 from ._models import MeasurementList as MeasurementList
 from ._models import MeasurementRecord as MeasurementRecord
 from ._models import Model as Model
@@ -74,6 +75,7 @@ __all__ = [
     "Job",
     "Measurement",
     "MeasurementAck",
+    "MeasurementChange",
     "MeasurementList",
     "MeasurementRecord",
     "Model",

@@ -18,7 +18,8 @@ __all__ = [
     "ApiKey", "CandidateEffect", "Design", "DesignList", "DiagnosisBaseline", "DiagnosisFailure", "DiagnosisTests",
     "Diagnostics",
     "Discrimination", "Estimate", "Experiment", "ExperimentList", "InputHistory", "InputsVersion", "Job",
-    "MaxDifference", "Measurement", "MeasurementAck", "MeasurementList", "MeasurementRecord", "Model", "ModelChange",
+    "MaxDifference", "Measurement", "MeasurementAck", "MeasurementChange", "MeasurementList", "MeasurementRecord",
+    "Model", "ModelChange",
     "ModelVersion", "ModelVersionList", "NewParameter", "ParameterEstimate", "Prediction", "RankingSettings",
     "RunnerUp", "RunnerUpDesign", "SeriesTest", "SkippedCandidate", "Study", "ValidationDiagnosis",
     "ValidationUncertainty", "VersionError", "VersionParameter",
@@ -86,13 +87,33 @@ class Measurement(BaseModel):
 
 
 class MeasurementRecord(BaseResponse):
-    """A stored measurement and the data revision that added it."""
+    """A stored measurement and the data revision that added it. An excluded one (``excluded``)
+    stays listed with who excluded it (key id and label), when, why and the revision that made;
+    a correction ``supersedes`` the measurement it replaces (that one's ``superseded_by``)."""
 
+    id: int | None = None
     t: float
     output: str
     value: float
     sigma: float | None = None
     revision: int
+    excluded: bool = False
+    excluded_at: datetime | None = None
+    excluded_by: str | None = None
+    excluded_by_label: str | None = None
+    exclusion_reason: str | None = None
+    excluded_revision: int | None = None
+    superseded_by: int | None = None
+    supersedes: int | None = None
+
+
+class MeasurementChange(BaseResponse):
+    """An exclusion or a correction: the study's new data ``revision``, the ``excluded`` row and,
+    for a correction, the new measurement (``correction``)."""
+
+    revision: int
+    excluded: MeasurementRecord
+    correction: MeasurementRecord | None = None
 
 
 class MeasurementList(BaseResponse):

@@ -36,6 +36,7 @@ CLIENT_MODEL: dict[str, type[BaseModel]] = {
     "MaxDifferencePublic": _models.MaxDifference,  # a part of DiagnosticsPublic
     "MeasurementIn": ig.Measurement,  # the request body the client builds
     "MeasurementPublic": ig.MeasurementRecord,
+    "MeasurementChangePublic": ig.MeasurementChange,
     "MeasurementsAccepted": ig.MeasurementAck,
     "MeasurementsPublic": ig.MeasurementList,
     "ModelChangePublic": _models.ModelChange,  # what add_effect returns (a Model)

@@ -1,4 +1,4 @@
-"""``client.measurements``: add (idempotent, retry-safe), list, add_and_wait, stream."""
+"""``client.measurements``: add (idempotent, retry-safe), list, exclude, correct, add_and_wait, stream."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ from collections.abc import AsyncIterable, AsyncIterator, Iterable, Iterator
 import httpx
 
 from .._base_client import parse_response
-from .._models import Estimate, MeasurementAck, MeasurementList
+from .._models import Estimate, MeasurementAck, MeasurementChange, MeasurementList
 from .._streaming import (
     IdempotencyKeyFn,
     MeasurementLike,
@@ -33,6 +33,16 @@ def _path(experiment_id: str) -> str:
     return f"/experiments/{segment(experiment_id)}/measurements"
 
 
+def _one(experiment_id: str, measurement_id: int, action: str) -> str:
+    if isinstance(measurement_id, bool) or not isinstance(measurement_id, int) or measurement_id < 1:
+        raise ValueError(f"measurement_id must be a positive int (got {measurement_id!r})")
+    return f"{_path(experiment_id)}/{measurement_id}/{action}"
+
+
+def _correction(value: float, sigma: float | None, reason: str) -> dict[str, object]:
+    return {"value": value, "sigma": sigma, "reason": reason}
+
+
 class Measurements(SyncResource):
     """Measured outputs ``{t, output, value, sigma?}`` of an experiment."""
 
@@ -48,6 +58,21 @@ class Measurements(SyncResource):
         """``GET /experiments/{id}/measurements``: stored measurements sorted by time (then output)."""
         response = self._client.request("GET", _path(experiment_id), params={"since_revision": since_revision})
         return parse_response(MeasurementList, response)
+
+    def exclude(self, experiment_id: str, measurement_id: int, reason: str) -> MeasurementChange:
+        """``POST /experiments/{id}/measurements/{mid}/exclude``: estimation ignores the measurement
+        from the new revision on; it stays listed with who, when and ``reason``."""
+        response = self._client.request("POST", _one(experiment_id, measurement_id, "exclude"),
+                                        json={"reason": reason})
+        return parse_response(MeasurementChange, response)
+
+    def correct(self, experiment_id: str, measurement_id: int, value: float, *, reason: str,
+                sigma: float | None = None) -> MeasurementChange:
+        """``POST /experiments/{id}/measurements/{mid}/correct``: a new measurement with ``value``
+        (and ``sigma``) supersedes it; the old one is excluded with ``reason``."""
+        response = self._client.request("POST", _one(experiment_id, measurement_id, "correct"),
+                                        json=_correction(value, sigma, reason))
+        return parse_response(MeasurementChange, response)
 
     def add_and_wait(self, experiment_id: str, measurements: Iterable[MeasurementLike], *,
                      idempotency_key: str | None = None, timeout: float = 300.0) -> Estimate:
@@ -83,6 +108,17 @@ class AsyncMeasurements(AsyncResource):
     async def list(self, experiment_id: str, *, since_revision: int | None = None) -> MeasurementList:
         response = await self._client.request("GET", _path(experiment_id), params={"since_revision": since_revision})
         return parse_response(MeasurementList, response)
+
+    async def exclude(self, experiment_id: str, measurement_id: int, reason: str) -> MeasurementChange:
+        response = await self._client.request("POST", _one(experiment_id, measurement_id, "exclude"),
+                                              json={"reason": reason})
+        return parse_response(MeasurementChange, response)
+
+    async def correct(self, experiment_id: str, measurement_id: int, value: float, *, reason: str,
+                      sigma: float | None = None) -> MeasurementChange:
+        response = await self._client.request("POST", _one(experiment_id, measurement_id, "correct"),
+                                              json=_correction(value, sigma, reason))
+        return parse_response(MeasurementChange, response)
 
     async def add_and_wait(self, experiment_id: str, measurements: Iterable[MeasurementLike], *,
                            idempotency_key: str | None = None, timeout: float = 300.0) -> Estimate:
