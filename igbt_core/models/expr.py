@@ -6,13 +6,20 @@ rejects everything else with an :class:`ExpressionError` that names the offendin
 
 The language has no named constants: a name means only what the caller's ``symbols`` say, so
 ``E``, ``I``, ``S``, ``N``, ``pi`` are ordinary names (sympy's constants E, I, pi are never looked up
-by name). Results that would be complex (``sqrt(-1)``, ``log(-2)``) are rejected.
+by name). Results that would be complex (``sqrt(-1)``, ``log(-2)``, ``(-8)**(1/3)``) are rejected.
+
+The cost of a parse is bounded: sympy folds numbers exactly, so every folded number is checked
+*before* sympy computes it (an exact power ``b**n`` only when ``n·bits(b)`` and ``n·log10|b|`` are
+within :data:`LIMITS`), and the finished expression's tree size (rates substituted, counted without
+expanding shared subtrees) is limited too. So ``((2**16)**16)**16`` is refused in microseconds
+instead of computing 2^4096 — and one level more than that, 2^65536, and so on.
 """
 
 from __future__ import annotations
 
 import ast
 import keyword
+import math
 from collections.abc import Callable, Mapping
 from fractions import Fraction
 
@@ -20,10 +27,18 @@ import sympy as sp
 
 from igbt_core.errors import ExpressionError
 
-__all__ = ["ExpressionError", "parse_expression", "language_name_fault", "ALLOWED_FUNCTIONS", "LIMITS"]
+__all__ = [
+    "ALLOWED_FUNCTIONS", "LIMITS", "ExpressionError", "language_name_fault", "parse_expression", "rational_bits",
+    "tree_size",
+]
 
-#: Size limits for one expression string.
-LIMITS = {"max_chars": 2000, "max_nodes": 500, "max_depth": 40, "max_abs_exponent": 16}
+#: Size limits for one expression string: characters, syntax nodes, nesting depth, a numeric
+#: exponent's magnitude, a folded number's magnitude (``|value| ≤ 10**max_log10``, and ≥ its
+#: inverse unless 0), the bits of an exact rational's numerator and denominator, and the tree size of
+#: the parsed expression (rates substituted).
+LIMITS = {"max_chars": 2000, "max_nodes": 500, "max_depth": 40, "max_abs_exponent": 16, "max_log10": 300,
+          "max_rational_bits": 2048, "max_tree_size": 20000}
+_MAX_COMBINED = LIMITS["max_abs_exponent"] ** 2  # the exponent of nested powers once sympy combines them
 
 
 def _min(*args: sp.Expr) -> sp.Expr:
@@ -78,7 +93,40 @@ def parse_expression(text: str, symbols: Mapping[str, sp.Symbol], *, field: str 
     n_nodes = sum(1 for _ in ast.walk(tree))
     if n_nodes > LIMITS["max_nodes"]:
         raise ExpressionError(f"expression has {n_nodes} nodes (limit {LIMITS['max_nodes']})", field=field)
-    return _Translator(symbols, field).visit(tree.body, 0)
+    expr = _Translator(symbols, field).visit(tree.body, 0)
+    size = tree_size(expr, LIMITS["max_tree_size"])
+    if size > LIMITS["max_tree_size"]:
+        raise ExpressionError(f"expression too large: more than {LIMITS['max_tree_size']} terms once the rates "
+                              "it uses are substituted", field=field)
+    if rational_bits(expr) > LIMITS["max_rational_bits"]:
+        raise ExpressionError("expression has a number too large or too finely divided", field=field)
+    return expr
+
+
+def tree_size(expr: sp.Basic, cap: int) -> int:
+    """The number of nodes of ``expr`` as a tree (a shared subtree counted each time it occurs),
+    computed on the DAG without expanding it; the count stops a little past ``cap``."""
+    sizes: dict[sp.Basic, int] = {}
+    stack: list[tuple[sp.Basic, bool]] = [(expr, False)]
+    while stack:
+        node, done = stack.pop()
+        if node in sizes:
+            continue
+        if done:
+            sizes[node] = min(cap + 1, 1 + sum(sizes[a] for a in node.args))
+            continue
+        stack.append((node, True))
+        stack.extend((a, False) for a in node.args if a not in sizes)
+    return sizes[expr]
+
+
+def rational_bits(expr: sp.Basic) -> int:
+    """The largest bit length of a numerator or denominator of an exact number in ``expr``
+    (call only on an expression whose :func:`tree_size` is bounded)."""
+    bits = 0
+    for r in expr.atoms(sp.Rational):
+        bits = max(bits, int(r.p).bit_length(), int(r.q).bit_length())
+    return bits
 
 
 class _Translator:
@@ -101,7 +149,7 @@ class _Translator:
         if isinstance(node, ast.UnaryOp):
             operand = self.visit(node.operand, depth + 1)
             if isinstance(node.op, ast.USub):
-                return -operand
+                return self._folded(-operand, node)
             if isinstance(node.op, ast.UAdd):
                 return operand
             raise self.fail("disallowed operator", type(node.op).__name__)
@@ -119,6 +167,8 @@ class _Translator:
             raise self.fail("non-finite literal", repr(value))
         if isinstance(value, int) and abs(value) > 10**15:
             raise self.fail("integer literal too large", str(value)[:20])
+        if value != 0 and abs(math.log10(abs(value))) > LIMITS["max_log10"]:
+            raise self.fail(f"number outside 1e-{LIMITS['max_log10']}..1e{LIMITS['max_log10']}", repr(value))
         # exact rational of the decimal literal as written, so 0.1 stays 1/10
         return sp.Rational(str(Fraction(str(value))))
 
@@ -126,28 +176,48 @@ class _Translator:
         left = self.visit(node.left, depth + 1)
         op = node.op
         if isinstance(op, ast.Pow):
-            return self._real(self._power(left, node.right, depth), node)
+            return self._folded(self._power(left, node, depth), node)
         right = self.visit(node.right, depth + 1)
         if isinstance(op, ast.Add):
-            return left + right
+            return self._folded(left + right, node)
         if isinstance(op, ast.Sub):
-            return left - right
+            return self._folded(left - right, node)
         if isinstance(op, ast.Mult):
-            return left * right
+            return self._folded(left * right, node)
         if isinstance(op, ast.Div):
             if right.is_number and right == 0:
                 raise self.fail("division by a literal zero", _token(node.right))
-            return left / right
+            return self._folded(left / right, node)
         raise self.fail("disallowed operator", type(op).__name__)
 
-    def _power(self, base: sp.Expr, exponent_node: ast.AST, depth: int) -> sp.Expr:
+    def _power(self, base: sp.Expr, node: ast.BinOp, depth: int) -> sp.Expr:
+        exponent_node = node.right
         exponent = self.visit(exponent_node, depth + 1)
         if exponent.is_number:
-            if abs(float(exponent)) > LIMITS["max_abs_exponent"]:
+            e = float(exponent)  # a folded number, so within LIMITS
+            if abs(e) > LIMITS["max_abs_exponent"]:
                 raise self.fail(f"exponent beyond ±{LIMITS['max_abs_exponent']}", _token(exponent_node))
-            if base.is_number and base == 0 and float(exponent) < 0:
-                raise self.fail("division by a literal zero", "0**negative")
+            if base.is_number:
+                self._check_numeric_power(base, e, node)
+            # sympy distributes an exact power over a product's coefficient ((2**256*x)**16):
+            # bound the bits that creates before it is computed
+            bits = rational_bits(base) * abs(int(exponent.p)) if isinstance(exponent, sp.Rational) else 0
+            if bits > LIMITS["max_rational_bits"]:
+                raise self.fail("power of a number too large to compute exactly", _token(node))
+            # sympy combines nested powers ((x**16)**16 is x**256): bound the combined exponent
+            if isinstance(base, sp.Pow) and base.exp.is_number and abs(float(base.exp) * e) > _MAX_COMBINED:
+                raise self.fail(f"combined exponent beyond ±{_MAX_COMBINED}", _token(node))
         return base**exponent
+
+    def _check_numeric_power(self, base: sp.Expr, e: float, node: ast.AST) -> None:
+        """``base**e`` for a folded number ``base``: its magnitude estimated as e·log10|base|."""
+        b = _approx(base)
+        if b == 0:
+            if e < 0:
+                raise self.fail("division by a literal zero", "0**negative")
+            return
+        if abs(e * math.log10(abs(b))) > LIMITS["max_log10"]:
+            raise self.fail(f"number outside 1e-{LIMITS['max_log10']}..1e{LIMITS['max_log10']}", _token(node))
 
     def _call(self, node: ast.Call, depth: int) -> sp.Expr:
         if not isinstance(node.func, ast.Name):
@@ -163,13 +233,42 @@ class _Translator:
             raise self.fail("needs at least two arguments", name)
         if arity is not None and len(args) != arity:
             raise self.fail(f"takes {arity} argument(s)", name)
-        return self._real(func(*args), node)
+        if name == "exp" and args[0].is_number and _approx(args[0]) > LIMITS["max_log10"] * math.log(10):
+            raise self.fail(f"number beyond 1e{LIMITS['max_log10']}", _token(node))
+        if name == "log" and args[0].is_number and _approx(args[0]) <= 0:
+            raise self.fail("complex value (a root or log of a negative number)", _token(node))
+        return self._folded(func(*args), node)
 
-    def _real(self, value: sp.Expr, node: ast.AST) -> sp.Expr:
-        """``value`` unless sympy made it complex (``sqrt(-1)`` is ``I``, ``log(-1)`` is ``I*pi``)."""
+    def _folded(self, value: sp.Expr, node: ast.AST) -> sp.Expr:
+        """``value`` unless it is a number sympy made complex (``sqrt(-1)`` is ``I``, ``(-8)**(1/3)``
+        is ``2*(-1)**(1/3)``), undefined, or outside the magnitude limits."""
         if value.has(sp.I):
             raise self.fail("complex value (a root or log of a negative number)", _token(node))
+        if not value.is_number:
+            if isinstance(value, sp.Mul | sp.Add):  # sympy folds the numbers of a product or sum into one
+                numeric = [a for a in value.args if a.is_number]
+                if numeric:
+                    self._folded(value.func(*numeric), node)
+            return value
+        if value.has(sp.zoo, sp.nan, sp.oo, -sp.oo):
+            raise self.fail("undefined value (division by zero?)", _token(node))
+        if isinstance(value, sp.Rational) and rational_bits(value) > LIMITS["max_rational_bits"]:
+            raise self.fail("number too large to compute exactly", _token(node))
+        try:
+            re, im = (value.evalf(17)).as_real_imag()
+            v, imag = float(re), float(im)
+        except (TypeError, OverflowError):
+            raise self.fail(f"number beyond 1e{LIMITS['max_log10']}", _token(node)) from None
+        if imag != 0:
+            raise self.fail("complex value (a root or log of a negative number)", _token(node))
+        if not math.isfinite(v) or (v != 0 and abs(math.log10(abs(v))) > LIMITS["max_log10"]):
+            raise self.fail(f"number outside 1e-{LIMITS['max_log10']}..1e{LIMITS['max_log10']}", _token(node))
         return value
+
+
+def _approx(value: sp.Expr) -> float:
+    """The float value of a folded number (already checked by ``_folded``, so finite and real)."""
+    return float(value.evalf(17).as_real_imag()[0])
 
 
 def _token(node: ast.AST) -> str:
