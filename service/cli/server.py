@@ -53,7 +53,8 @@ def _cmd_serve(args: argparse.Namespace) -> int:
 
 
 def _serve_extra(args: argparse.Namespace) -> dict[str, Any]:
-    extra: dict[str, Any] = {"no_auth": args.no_auth}
+    # --no-auth turns it on; without the flag IGBT_NO_AUTH (the environment) decides
+    extra: dict[str, Any] = {"no_auth": True} if args.no_auth else {}
     if args.no_worker:
         extra["inprocess_worker"] = False
     return extra
