@@ -22,6 +22,7 @@ import numpy as np
 from igbt_core.errors import ConfigError, SpecError
 from igbt_core.estimation.config import StudyConfig
 from igbt_core.estimation.noise import NoiseModel
+from igbt_core.identifiability.assumption import IdentifiabilityAssumption
 from igbt_core.models import ModelSpec, get_builtin
 
 from .executor import ComputeExecutor
@@ -68,8 +69,9 @@ def build_config(data: Mapping[str, Any], *, max_spec_bytes: int, max_screening_
             raise ConfigError(f"must be a {n_out}×{n_par} matrix (outputs × parameters)", field="m_id")
     extra = {"max_nfev": req.max_nfev} if req.max_nfev is not None else {}
     m_id: str | list[list[int]] = req.m_id if isinstance(req.m_id, str) else [list(r) for r in req.m_id]
+    assumption = IdentifiabilityAssumption.from_json(req.identifiability.model_dump() if req.identifiability else None)
     return StudyConfig(model=spec, noise=noise, n_sim=req.n_sim, n_best=req.n_best, n_ref=req.n_ref, m_id=m_id,
-                       seed=req.seed, **extra)
+                       seed=req.seed, identifiability=assumption, **extra)
 
 
 def _config_model(model: str | dict[str, Any], bounds: Mapping[str, list[float]] | None,

@@ -536,6 +536,17 @@ class NoiseIn(_In):
     b: dict[Name, Annotated[float, Field(ge=0, allow_inf_nan=False)]]
 
 
+class IdentifiabilityIn(_In):
+    """The assumptions under which M_id is computed (``igbt_core.identifiability.assumption``)."""
+
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False, json_schema_extra={"examples": [
+        {"initial_conditions": "known", "inputs": "time_varying", "known_values": {"m_P": 0}}]})
+
+    initial_conditions: Literal["unknown", "known"] | Annotated[list[Name], Field(max_length=200)] = "unknown"
+    inputs: Literal["constant", "time_varying"] = "constant"
+    known_values: Annotated[dict[Name, FiniteFloat], Field(max_length=200)] = Field(default_factory=dict)
+
+
 class StudyConfigIn(_In):
     """How a study is configured (``create_study``): a built-in model name or a spec, the noise model
     (default: Table II for c_S, c_X, c_P), prior bounds overrides and method settings."""
@@ -552,6 +563,9 @@ class StudyConfigIn(_In):
     n_ref: Annotated[int, Field(ge=1, le=50)] = 5
     max_nfev: Annotated[int, Field(ge=5, le=2000)] | None = Field(None, description="local solver budget per start")
     m_id: Literal["computed", "table3"] | list[list[Literal[0, 1]]] = "computed"
+    identifiability: IdentifiabilityIn | None = Field(
+        None, description="assumptions of the computed M_id (default: unknown initial conditions, "
+                          "inputs constant between switches; see docs/models.md)")
     seed: Annotated[int, Field(ge=0, le=2**63 - 1)] = 0
 
 

@@ -15,13 +15,14 @@ import numpy as np
 
 from igbt_core.errors import ConfigError, SpecError
 from igbt_core.estimation.noise import NoiseModel
+from igbt_core.identifiability.assumption import IdentifiabilityAssumption
 from igbt_core.models.builtin import fedbatch, get_builtin
 from igbt_core.models.spec import ModelSpec
 
 __all__ = ["ConfigError", "StudyConfig"]
 
 _INTS = ("n_sim", "n_best", "n_ref", "seed", "max_nfev", "explore_every")
-_FIELDS = {"model", "noise", "m_id", "bounds", *_INTS}
+_FIELDS = {"model", "noise", "m_id", "bounds", "identifiability", *_INTS}
 
 
 @dataclass(frozen=True)
@@ -42,6 +43,8 @@ class StudyConfig:
     # warm updates: the exploration starts run on every ``explore_every``-th update, whenever the
     # warm start's Φ rose more than the new data explain (χ² test), and for the first updates
     explore_every: int = 4
+    # the assumptions of the computed M_id (initial conditions, inputs, known values)
+    identifiability: IdentifiabilityAssumption = IdentifiabilityAssumption()
 
     def __post_init__(self) -> None:
         ranges = {"n_sim": (10, 20_000), "n_best": (1, self.n_sim), "n_ref": (1, 50), "max_nfev": (5, 2000),
@@ -54,6 +57,8 @@ class StudyConfig:
         if missing:
             raise ConfigError(f"no noise model for output {missing[0]!r}", field="noise")
         self._check_m_id()
+        if not self.identifiability.is_default:  # the default names nothing to check
+            self.identifiability.check(self.model.to_symbolic())
 
     def _check_m_id(self) -> None:
         if isinstance(self.m_id, str):
@@ -78,6 +83,7 @@ class StudyConfig:
             "seed": self.seed,
             "max_nfev": self.max_nfev,
             "explore_every": self.explore_every,
+            "identifiability": self.identifiability.to_json(),
         }
 
     @classmethod
@@ -100,7 +106,8 @@ class StudyConfig:
         for k in _INTS:
             if k in kwargs and (not isinstance(kwargs[k], int) or isinstance(kwargs[k], bool)):
                 raise ConfigError("must be an integer", field=k)
-        return cls(model=spec, noise=noise, **kwargs)
+        assumption = IdentifiabilityAssumption.from_json(data.get("identifiability"))
+        return cls(model=spec, noise=noise, identifiability=assumption, **kwargs)
 
     @classmethod
     def default(cls) -> StudyConfig:
@@ -109,8 +116,24 @@ class StudyConfig:
 
     def with_model(self, model: ModelSpec) -> StudyConfig:
         """The same settings for another model (e.g. one with an effect added): an M_id given for
-        the original model (``table3`` or a matrix) does not carry over, so it is ``computed``."""
-        return replace(self, model=model, m_id="computed")
+        the original model (``table3`` or a matrix) does not carry over, so it is ``computed``
+        (under the same identifiability assumption; known values of symbols the new model lacks
+        are dropped)."""
+        return replace(self, model=model, m_id="computed", identifiability=self._assumption_for(model))
+
+    def _assumption_for(self, model: ModelSpec) -> IdentifiabilityAssumption:
+        system = model.to_symbolic()
+        symbols = {*system.state_names, *system.parameter_names, *(s.name for s in system.exogenous)}
+        known = tuple((k, v) for k, v in self.identifiability.known_values if k in symbols)
+        ics = self.identifiability.initial_conditions
+        if not isinstance(ics, str):
+            ics = tuple(s for s in ics if s in system.state_names)
+        return replace(self.identifiability, initial_conditions=ics, known_values=known)
+
+    def computed_m_id(self) -> tuple[np.ndarray, str]:
+        """M_id computed from the model under the study's assumption, with the assumption text."""
+        result = self.identifiability.analyse(self.model.to_symbolic())
+        return result.m_id.astype(np.int8), result.assumption
 
 
 def _model(raw: Any) -> ModelSpec:

@@ -58,7 +58,6 @@ from igbt_core.estimation.summary import (
     uncertainty,
 )
 from igbt_core.estimation.tightening import TightenedBox
-from igbt_core.identifiability import structural_identifiability
 from igbt_core.models.builtin import TABLE3_M_ID
 from igbt_core.models.spec import ModelSpec
 from igbt_core.simulate.batch import compile_model
@@ -148,8 +147,7 @@ def _m_id(config: StudyConfig) -> tuple[np.ndarray, str]:
     if isinstance(config.m_id, str):
         if config.m_id == "table3":
             return np.array(TABLE3_M_ID, dtype=np.int8), "paper's Table III (supplied)"
-        result = structural_identifiability(config.model.to_symbolic(), rng=np.random.default_rng(0))
-        return result.m_id.astype(np.int8), result.assumption
+        return config.computed_m_id()
     return np.asarray(config.m_id, dtype=np.int8), "supplied by the user"
 
 

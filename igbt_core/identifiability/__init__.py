@@ -1,6 +1,8 @@
 """Identifiability analysis of model parameters (structural, via STRIKE-GOLDD's rank test)."""
 
+from igbt_core.identifiability.assumption import IdentifiabilityAssumption
 from igbt_core.identifiability.structural import (
+    INPUT_MODES,
     PRIME,
     IdentifiabilityResult,
     identifiability_matrix,
@@ -9,7 +11,9 @@ from igbt_core.identifiability.structural import (
 )
 
 __all__ = [
+    "INPUT_MODES",
     "PRIME",
+    "IdentifiabilityAssumption",
     "IdentifiabilityResult",
     "identifiability_matrix",
     "rank_mod_p",

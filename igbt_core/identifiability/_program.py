@@ -99,6 +99,7 @@ class _Program:
     n_params: int
     n_known: int
     n_aux: int  # extra unknown columns (relaxed mode: one per exp/log node)
+    varying_nodes: tuple[int, ...] = ()  # leaves of the time-varying inputs (generic time courses)
 
     @property
     def n_coords(self) -> int:
@@ -109,8 +110,9 @@ class _Program:
 class _Compiler:
     """Turns sympy expressions into a topologically ordered op list with hash-consing."""
 
-    def __init__(self, system: SymbolicSystem, relaxed: bool) -> None:
+    def __init__(self, system: SymbolicSystem, relaxed: bool, varying: frozenset[str] = frozenset()) -> None:
         self.ops: list[_Op] = []
+        self.varying = varying
         self.memo: dict[sp.Basic, int] = {}
         self.keys: dict[tuple[object, ...], int] = {}
         self.relaxed = relaxed
@@ -123,9 +125,11 @@ class _Compiler:
             self._leaf(s, "known", j)
 
     def _leaf(self, symbol: sp.Symbol, kind: str, index: int) -> int:
+        """A leaf node; states and time-varying inputs (``self.varying``) change in time."""
         if symbol in self.memo:
             raise ValueError(f"symbol {symbol} is declared twice in the system")
-        self.ops.append(_Op(kind, const=kind != "state", index=index, label=symbol.name))
+        const = kind != "state" and symbol.name not in self.varying
+        self.ops.append(_Op(kind, const=const, index=index, label=symbol.name))
         self.memo[symbol] = len(self.ops) - 1
         return len(self.ops) - 1
 
@@ -291,8 +295,13 @@ def _check_independent(exprs: Sequence[sp.Expr]) -> None:
                 )
 
 
-def _compile(system: SymbolicSystem, output_index: Sequence[int], relaxed: bool) -> _Program:
-    """Compile ``rhs`` and the selected ``outputs`` into one straight-line program (via cse)."""
+def _compile(
+    system: SymbolicSystem, output_index: Sequence[int], relaxed: bool, varying: frozenset[str] = frozenset()
+) -> _Program:
+    """Compile ``rhs`` and the selected ``outputs`` into one straight-line program (via cse).
+
+    ``varying`` names the inputs analysed as generic time courses (non-zero Taylor coefficients
+    of every order); all other inputs and constants are constant in time."""
     if len(system.rhs) != len(system.states):
         raise ValueError("system.rhs must have one expression per state")
     # already sympy objects built by the safe parser: no sympify of any text here
@@ -300,7 +309,7 @@ def _compile(system: SymbolicSystem, output_index: Sequence[int], relaxed: bool)
     exprs += [_rationalise(system.outputs[i]) for i in output_index]
     _check_independent(exprs)
     replacements, reduced = sp.cse(exprs, symbols=sp.numbered_symbols("cse", cls=sp.Dummy))
-    compiler = _Compiler(system, relaxed)
+    compiler = _Compiler(system, relaxed, varying)
     for symbol, sub in replacements:
         compiler.memo[symbol] = compiler.node(sub)
     nodes = [compiler.node(e) for e in reduced]
@@ -315,5 +324,6 @@ def _compile(system: SymbolicSystem, output_index: Sequence[int], relaxed: bool)
         n_params=len(system.parameters),
         n_known=len(system.exogenous),
         n_aux=compiler.n_aux,
+        varying_nodes=tuple(c for c, op in enumerate(compiler.ops) if op.kind == "known" and not op.const),
     )
 

@@ -13,12 +13,16 @@ from igbt_core.identifiability._program import _Op, _Program, _to_field
 
 @dataclass(frozen=True)
 class _Point:
-    """Field values of ``x0``, ``θ``, ``w`` and of each exp/log node's generic value."""
+    """Field values of ``x0``, ``θ``, ``w`` and of each exp/log node's generic value.
+
+    ``w_series[i]`` holds the Taylor coefficients of orders 1, 2, … of the i-th time-varying
+    input (in the order of :attr:`_Program.varying_nodes`); inputs not listed are constant."""
 
     x0: tuple[int, ...]
     theta: tuple[int, ...]
     w: tuple[int, ...]
     transcendental: tuple[int, ...]
+    w_series: tuple[tuple[int, ...], ...] = ()
 
 
 class _TaylorSolver:
@@ -34,6 +38,7 @@ class _TaylorSolver:
         self.inverse: dict[int, Int64Array] = {}
         self.generic = dict(zip(program.transcendental_nodes, point.transcendental, strict=True))
         self.order = -1
+        self.w_series = dict(zip(program.varying_nodes, point.w_series, strict=True))
         self._init_leaves(point)
 
     def _init_leaves(self, point: _Point) -> None:
@@ -58,6 +63,8 @@ class _TaylorSolver:
             inv_k = pow(k, -1, PRIME)
             for state, rhs in zip(self.program.state_nodes, self.program.rhs_nodes, strict=True):
                 s[state, k] = s[rhs, k - 1] * inv_k % PRIME
+            for node, coefficients in self.w_series.items():  # known: value only, no gradient
+                s[node, k, 0] = coefficients[k - 1]
         for c, op in enumerate(self.program.ops):
             if op.args and (k == 0 or not op.const):
                 s[c, k] = self._coefficient(c, op, k)

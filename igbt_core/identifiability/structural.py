@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -32,10 +32,18 @@ from igbt_core.identifiability._program import _compile, _Program, _to_field, _t
 from igbt_core.identifiability._taylor import _Point, _TaylorSolver
 from igbt_core.models.symbolic import SymbolicSystem
 
-__all__ = ["PRIME", "IdentifiabilityResult", "identifiability_matrix", "rank_mod_p", "structural_identifiability"]
+__all__ = [
+    "INPUT_MODES",
+    "PRIME",
+    "IdentifiabilityResult",
+    "identifiability_matrix",
+    "rank_mod_p",
+    "structural_identifiability",
+]
 
 _PATIENCE = 2  # stop after this many consecutive orders without a rank increase
 _MAX_REDRAWS = 8  # redraws of the random point when a denominator vanishes there
+INPUT_MODES = ("constant", "time_varying")  # how inputs are analysed (``inputs=``)
 
 
 # --------------------------------------------------------------------------------------------
@@ -74,6 +82,7 @@ class IdentifiabilityResult:
     transcendental: str = "generic"
     prime: int = PRIME
     n_points: int = 2
+    inputs: str = "constant"
 
     @property
     def n_unknowns(self) -> int:
@@ -100,6 +109,7 @@ class IdentifiabilityResult:
             "assumption": self.assumption,
             "known_states": list(self.known_states),
             "transcendental": self.transcendental,
+            "inputs": self.inputs,
             "prime": self.prime,
             "n_points": self.n_points,
             "seconds": self.seconds,
@@ -135,13 +145,17 @@ class _PointResult:
     converged: bool
 
 
-def _add_order(target: _Target, coefficients: Int64Array, cols: list[int], n_coords: int, k: int) -> None:
+def _add_order(
+    target: _Target, coefficients: Int64Array, cols: list[int], n_coords: int, k: int, patience: int = _PATIENCE
+) -> None:
     """Add the order-``k`` gradients of ``target``'s outputs and apply the stopping rule.
 
     The stall test uses the gradient with respect to *all* coordinates ``(x0, θ)``: for these the
     span of ``d L_f^k h`` is closed under ``L_f`` once it stops growing, so a stall is final (the
     extra ``_PATIENCE - 1`` orders are a safety margin), and the projection onto the unknown
-    columns can then not grow either, even when some initial states are known.
+    columns can then not grow either, even when some initial states are known. With
+    time-varying inputs the system is not autonomous and that argument fails, so the caller passes
+    a ``patience`` that runs every order up to the cap.
     """
     grew = False
     for out in target.outputs:
@@ -152,7 +166,7 @@ def _add_order(target: _Target, coefficients: Int64Array, cols: list[int], n_coo
     target.stall = 0 if grew else target.stall + 1
     target.n_derivatives = k
     complete = target.unknown.rank == len(cols) or target.full.rank == n_coords
-    target.done = complete or target.stall >= _PATIENCE
+    target.done = complete or target.stall >= patience
 
 
 def _analyse_point(
@@ -161,6 +175,7 @@ def _analyse_point(
     unknown_cols: Sequence[int],
     target_outputs: Sequence[tuple[int, ...]],
     max_order: int,
+    patience: int = _PATIENCE,
 ) -> list[_PointResult]:
     """Rank test at one point for each group of outputs in ``target_outputs``.
 
@@ -173,7 +188,7 @@ def _analyse_point(
         coefficients = solver.next_order()
         for target in targets:
             if not target.done:
-                _add_order(target, coefficients, cols, program.n_coords, k)
+                _add_order(target, coefficients, cols, program.n_coords, k, patience)
         if all(t.done for t in targets):
             break
     return [
@@ -258,20 +273,25 @@ def _fixed_values(system: SymbolicSystem, known_values: Mapping[str, object] | N
 
 
 def _draw_point(
-    system: SymbolicSystem, program: _Program, rng: np.random.Generator, fixed: Mapping[str, int]
+    system: SymbolicSystem, program: _Program, rng: np.random.Generator, fixed: Mapping[str, int], max_order: int
 ) -> _Point:
-    """A random point of (Z/p)^*: user values where given (the stream is drawn regardless)."""
+    """A random point of (Z/p)^*: user values where given (the stream is drawn regardless), and
+    random Taylor coefficients of orders 1..``max_order`` for each time-varying input."""
 
     def draw(names: Sequence[str]) -> tuple[int, ...]:
         values = [int(v) for v in rng.integers(1, PRIME, size=len(names))]
         return tuple(fixed.get(name, v) for name, v in zip(names, values, strict=True))
 
-    return _Point(
+    point = _Point(
         x0=draw(system.state_names),
         theta=draw(system.parameter_names),
         w=draw([s.name for s in system.exogenous]),
         transcendental=draw([f"#{c}" for c in program.transcendental_nodes]),
     )
+    if not program.varying_nodes:
+        return point
+    series = rng.integers(1, PRIME, size=(len(program.varying_nodes), max(max_order, 1)))
+    return replace(point, w_series=tuple(tuple(int(v) for v in row) for row in series))
 
 
 def _unknown_columns(system: SymbolicSystem, program: _Program, known: set[str]) -> tuple[list[int], list[str]]:
@@ -287,7 +307,16 @@ def _unknown_columns(system: SymbolicSystem, program: _Program, known: set[str])
     return cols, labels
 
 
-def _assumption(system: SymbolicSystem, known: set[str], program: _Program, mode: str) -> str:
+def _assumption(
+    system: SymbolicSystem,
+    known: set[str],
+    program: _Program,
+    mode: str,
+    inputs: str,
+    known_values: Mapping[str, object] | None,
+) -> str:
+    """The analysis' assumptions in words, naming every value the user fixed."""
+    values = dict(known_values or {})
     if not known:
         ics = "initial conditions unknown (STRIKE-GOLDD default)"
     elif known == set(system.state_names):
@@ -295,13 +324,43 @@ def _assumption(system: SymbolicSystem, known: set[str], program: _Program, mode
     else:
         names = [s for s in system.state_names if s in known]
         ics = f"initial conditions known for {', '.join(names)}, unknown for the other states"
-    text = f"{ics}; inputs constant between switches (u' = 0, generic nonzero values)"
+    known_x0 = [f"{s}(0) = {_number(values[s])}" for s in system.state_names if s in values and s in known]
+    point_x0 = [f"{s}(0) = {_number(values[s])}" for s in system.state_names if s in values and s not in known]
+    if known_x0:
+        ics += f" ({', '.join(known_x0)})"
+    if point_x0:
+        ics += f", analysed at {', '.join(point_x0)}"
+    input_names = [s.name for s in system.inputs]
+    fixed_inputs = [f"{u} = {_number(values[u])}" for u in input_names if u in values]
+    free_inputs = [u for u in input_names if u not in values]
+    if not input_names:
+        text = f"{ics}; no inputs"
+    elif inputs == "time_varying":
+        text = f"{ics}; inputs generic time courses (u, u', u'', … generic nonzero)"
+        if fixed_inputs:
+            text += f" except {', '.join(fixed_inputs)} held constant"
+    else:
+        text = f"{ics}; inputs constant between switches (u' = 0)"
+        if fixed_inputs:
+            text += f": {', '.join(fixed_inputs)}"
+            text += f", {', '.join(free_inputs)} generic nonzero" if free_inputs else ""
+        else:
+            text += " with generic nonzero values"
+    others = [f"{n} = {_number(values[n])}" for n in (*system.parameter_names, *(c.name for c in system.constants))
+              if n in values]
+    if others:
+        text += f"; fixed values {', '.join(others)}"
     if program.transcendental_nodes:
         if mode == "relaxed":
             text += "; exp/log terms relaxed to extra states with unknown initial values"
         else:
             text += "; exp/log terms by the chain rule at generic values"
     return text
+
+
+def _number(value: object) -> str:
+    """A user's value as written in the assumption text (exact for rationals: 0, 1/2, 200)."""
+    return str(_to_fraction(value))
 
 
 def _run(
@@ -312,13 +371,14 @@ def _run(
     unknown_cols: Sequence[int],
     targets: Sequence[tuple[int, ...]],
     max_order: int,
+    patience: int = _PATIENCE,
 ) -> list[_PointResult]:
     """:func:`_analyse_point` at a fresh random point, redrawn if a denominator vanishes."""
     problem = ""
     for _ in range(_MAX_REDRAWS):
-        point = _draw_point(system, program, rng, fixed)
+        point = _draw_point(system, program, rng, fixed, max_order)
         try:
-            return _analyse_point(program, point, unknown_cols, targets, max_order)
+            return _analyse_point(program, point, unknown_cols, targets, max_order, patience)
         except _DegenerateError as exc:
             problem = str(exc)
     raise ValueError(f"the {problem} vanishes at t = 0 at every point tried (division by zero)")
@@ -339,6 +399,7 @@ def structural_identifiability(
     known_values: Mapping[str, float] | None = None,
     transcendental: str = "generic",
     n_points: int = 2,
+    inputs: str = "constant",
 ) -> IdentifiabilityResult:
     """STRIKE-GOLDD's rank test for each output alone and for all selected outputs jointly.
 
@@ -367,16 +428,32 @@ def structural_identifiability(
     out_index = _select_outputs(system, outputs)
     known = _known_states(system, initial_conditions)
     fixed = _fixed_values(system, known_values)
-    program = _compile(system, out_index, relaxed=transcendental == "relaxed")
+    varying = frozenset(s.name for s in system.inputs if s.name not in fixed and inputs == "time_varying")
+    program = _compile(system, out_index, relaxed=transcendental == "relaxed", varying=varying)
     unknown_cols, labels = _unknown_columns(system, program, known)
-    max_order = program.n_coords + _PATIENCE if max_derivatives is None else max_derivatives
-    if max_order < 0:
-        raise ValueError("max_derivatives must be non-negative")
+    max_order, patience = _order_cap(program, max_derivatives)
     n_out = len(out_index)
     targets = [(i,) for i in range(n_out)] + [tuple(range(n_out))]
-    per_point = [_run(system, program, rng, fixed, unknown_cols, targets, max_order) for _ in range(n_points)]
+    per_point = [
+        _run(system, program, rng, fixed, unknown_cols, targets, max_order, patience) for _ in range(n_points)
+    ]
     combined = [_combine([pt[t] for pt in per_point]) for t in range(len(targets))]
-    return _result(system, out_index, known, program, labels, combined, transcendental, n_points, start)
+    text = _assumption(system, known, program, transcendental, inputs, known_values)
+    return _result(system, out_index, known, program, labels, combined, (text, transcendental, inputs),
+                   n_points, start)
+
+
+def _order_cap(program: _Program, max_derivatives: int | None) -> tuple[int, int]:
+    """The highest Taylor order and the stall patience: a stall is final only for constant inputs."""
+    if program.varying_nodes:
+        cap = 2 * program.n_coords + _PATIENCE if max_derivatives is None else max_derivatives
+        patience = cap + 1
+    else:
+        cap = program.n_coords + _PATIENCE if max_derivatives is None else max_derivatives
+        patience = _PATIENCE
+    if cap < 0:
+        raise ValueError("max_derivatives must be non-negative")
+    return cap, patience
 
 
 def _result(
@@ -386,11 +463,13 @@ def _result(
     program: _Program,
     labels: Sequence[str],
     combined: Sequence[_PointResult],
-    transcendental: str,
+    modes: tuple[str, str, str],
     n_points: int,
     start: float,
 ) -> IdentifiabilityResult:
-    """Package per-target results (outputs in order, then the joint one)."""
+    """Package per-target results (outputs in order, then the joint one); ``modes`` is the
+    assumption text, the transcendental mode and the input mode."""
+    assumption, transcendental, inputs = modes
     names = tuple(system.output_names[i] for i in out_index)
     params = system.parameter_names
     n_unknown_states = (
@@ -418,7 +497,7 @@ def _result(
         m_id=m_id,
         ranks={n: r.rank for n, r in per_output.items()},
         n_derivatives={n: r.n_derivatives for n, r in per_output.items()},
-        assumption=_assumption(system, known, program, transcendental),
+        assumption=assumption,
         known_states=tuple(s for s in system.state_names if s in known),
         seconds=time.perf_counter() - start,
         identifiable_joint=ident(joint),
@@ -431,6 +510,7 @@ def _result(
         rank_history={n: r.history for n, r in per_output.items()} | {"joint": joint.history},
         transcendental=transcendental,
         n_points=n_points,
+        inputs=inputs,
     )
 
 
@@ -454,7 +534,7 @@ def identifiability_matrix(
     known = _known_states(system, initial_conditions)
     program = _compile(system, out_index, relaxed=False)
     cols, labels = _unknown_columns(system, program, known)
-    point = _draw_point(system, program, rng, _fixed_values(system, values))
+    point = _draw_point(system, program, rng, _fixed_values(system, values), n_derivatives)
     solver = _TaylorSolver(program, point, n_derivatives)
     rows = []
     factorial = 1

@@ -36,7 +36,7 @@ def _cmd_identifiability(args: argparse.Namespace) -> int:
                     f"{name!r} is not a state of the model (states: {', '.join(spec.state_names)})")
     t0 = time.perf_counter()
     result = structural_identifiability(
-        spec.to_symbolic(), initial_conditions=known, rng=np.random.default_rng(args.seed)
+        spec.to_symbolic(), initial_conditions=known, inputs=args.inputs, rng=np.random.default_rng(args.seed)
     )
     data = result.to_json()
     data["model"] = spec.name
@@ -69,6 +69,12 @@ def _add_identifiability(sub: Any) -> argparse.ArgumentParser:
         "--initial-conditions",
         default="unknown",
         help="'unknown' (STRIKE-GOLDD default), 'known', or a comma-separated list of known states",
+    )
+    p.add_argument(
+        "--inputs",
+        default="constant",
+        choices=("constant", "time_varying"),
+        help="inputs constant between switches (u' = 0, default) or generic time courses (u, u', … generic)",
     )
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--json", action="store_true")

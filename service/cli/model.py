@@ -44,18 +44,17 @@ def _load(path: Path) -> Any:
         raise _RefusedError(exc.field, exc.message) from None
 
 
-def _identifiability(spec: Any, initial_conditions: str | list[str]) -> dict[str, Any]:
-    import numpy as np
+def _identifiability(spec: Any, initial_conditions: str | list[str], inputs: str) -> dict[str, Any]:
+    from igbt_core.identifiability import IdentifiabilityAssumption
 
-    from igbt_core.identifiability import structural_identifiability
-
-    try:  # the service's analysis: seed 0
-        result = structural_identifiability(spec.to_symbolic(), initial_conditions=initial_conditions,
-                                            rng=np.random.default_rng(0))
+    ics = initial_conditions if isinstance(initial_conditions, str) else tuple(initial_conditions)
+    try:  # the service's analysis (seed 0) under the assumption a study would set
+        result = IdentifiabilityAssumption(ics, inputs).analyse(spec.to_symbolic())
     except ValueError as exc:
         return {"error": str(exc)}
     data = result.to_json()
-    keep = ("assumption", "outputs", "parameters", "m_id", "identifiable", "identifiable_joint", "known_states")
+    keep = ("assumption", "outputs", "parameters", "m_id", "identifiable", "identifiable_joint", "known_states",
+            "inputs")
     return {k: data[k] for k in keep}
 
 
@@ -99,7 +98,9 @@ def _roles(spec: Any) -> dict[str, Any]:
         return {"error": f"{type(exc).__name__}: {exc}"}
 
 
-def check_report(spec: Any, initial_conditions: str | list[str] = "unknown") -> dict[str, Any]:
+def check_report(
+    spec: Any, initial_conditions: str | list[str] = "unknown", inputs: str = "constant"
+) -> dict[str, Any]:
     """What ``igbt model check`` prints (``--json``) for a valid spec."""
     return {
         "valid": True,
@@ -113,7 +114,7 @@ def check_report(spec: Any, initial_conditions: str | list[str] = "unknown") -> 
         "constants": dict(spec.constants),
         "rates": dict(spec.rates),
         "outputs": dict(spec.outputs),
-        "identifiability": _identifiability(spec, initial_conditions),
+        "identifiability": _identifiability(spec, initial_conditions, inputs),
         "roles": _roles(spec),
         "effects": _effects(spec),
     }
@@ -133,7 +134,7 @@ def _cmd_check(args: argparse.Namespace) -> int:
             print(json.dumps({"valid": False, "file": str(args.file), "field": exc.field, "message": exc.message}))
         print(f"igbt model check: {args.file}: {exc}", file=sys.stderr)
         return 2
-    print_result(check_report(spec, known), args.json, _human)
+    print_result(check_report(spec, known, args.inputs), args.json, _human)
     return 0
 
 
@@ -238,7 +239,9 @@ def _add_parser(sub: Any) -> argparse.ArgumentParser:
                         "M_id (with its assumption), the states' roles and effect -> targets of the library.")
     c.add_argument("file", help="the model's JSON file")
     c.add_argument("--initial-conditions", default="unknown",
-                   help="for M_id: 'unknown' (the service's assumption, default), 'known', or known states a,b")
+                   help="for M_id: 'unknown' (the service's default assumption), 'known', or known states a,b")
+    c.add_argument("--inputs", default="constant", choices=("constant", "time_varying"),
+                   help="for M_id: inputs constant between switches (default) or generic time courses")
     c.add_argument("--json", action="store_true", help="machine-readable output")
     c.set_defaults(model_func=_cmd_check)
     n = msub.add_parser("new", help="write a commented starting model file",
