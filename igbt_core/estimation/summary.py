@@ -182,6 +182,9 @@ def nrmse_table(
     return table
 
 
-def nrmse_sum(table: Mapping[str, Mapping[str, float]]) -> float:
-    """NRMSE_total: the sum over the table's finite entries."""
-    return float(sum(v for row in table.values() for v in row.values() if math.isfinite(v)))
+def nrmse_sum(table: Mapping[str, Mapping[str, float]]) -> float | None:
+    """NRMSE_total: the sum over the table's finite entries; ``None`` when no entry is finite (e.g.
+    only the t0 samples, which the given initial state fits exactly: NRMSE needs two points per
+    output), never a 0.0 that would read as a perfect fit."""
+    values = [v for row in table.values() for v in row.values() if math.isfinite(v)]
+    return float(math.fsum(values)) if values else None

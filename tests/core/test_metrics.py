@@ -175,3 +175,25 @@ def test_objective_gap_and_success_fraction() -> None:
         success_fraction([], 1.0, rtol=0.1)
     with pytest.raises(ValueError, match="finite"):
         objective_gap([1.0], np.nan)
+
+
+def test_nrmse_total_is_undefined_not_zero_with_only_the_initial_samples() -> None:
+    """At t0 the model starts from the given initial state, so one sample per output says nothing
+    about the fit: NRMSE (eq 23) needs two points. The estimate's Σ must be null, not 0.0."""
+    from igbt_core.estimation.problem import Measurement
+    from igbt_core.estimation.summary import nrmse_sum, nrmse_table
+    from igbt_core.models.builtin import fedbatch
+    from igbt_core.simulate.batch import compile_model
+    from igbt_core.study.casestudy import experiments, load_data
+
+    spec = fedbatch()
+    x = np.log10(np.sqrt(np.array(spec.lower_bounds) * np.array(spec.upper_bounds)))  # mid-box in log10
+    exp = experiments()[0]
+    data = load_data()[exp.id]
+    at_t0 = [Measurement(exp.id, float(data["t"][0]), out, float(data[out][0])) for out in ("c_S", "c_X", "c_P")]
+    table = nrmse_table(compile_model(spec), x, [exp], at_t0, spec.constants)
+    assert set(table[exp.id]) == {"c_S", "c_X", "c_P"} and all(math.isnan(v) for v in table[exp.id].values())
+    assert nrmse_sum(table) is None and nrmse_mean(table) is None
+    second = [*at_t0, Measurement(exp.id, float(data["t"][1]), "c_X", float(data["c_X"][1]))]
+    table = nrmse_table(compile_model(spec), x, [exp], second, spec.constants)
+    assert nrmse_sum(table) == pytest.approx(table[exp.id]["c_X"]) and table[exp.id]["c_X"] > 0
