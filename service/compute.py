@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
@@ -34,7 +35,8 @@ if TYPE_CHECKING:  # the job inputs' types; importing them at run time would loa
 __all__ = [
     "INITIAL_MODEL_VERSION", "ComputeExecutor", "DesignInput", "DiagnoseInput", "JobInput", "PredictInput",
     "ReidentifyInput",
-    "build_config", "default_config", "jsonable", "public_config", "run", "run_design", "run_diagnose", "run_predict",
+    "build_config", "default_config", "jsonable", "public_config", "public_error", "run", "run_design", "run_diagnose",
+    "run_predict",
     "run_reidentify", "stored_config", "study_config",
 ]
 
@@ -146,6 +148,27 @@ def jsonable(obj: Any) -> Any:
     if isinstance(obj, float):
         return obj if math.isfinite(obj) else None
     return obj
+
+
+# ------------------------------------------------------------------------------ failures, public
+PUBLIC_ERROR_CHARS = 200
+# an absolute path (POSIX or Windows), not a ratio of units like g_X/g_S
+_PATH = re.compile(r"""(?<![\w.])(?:[A-Za-z]:)?[/\\][^\s'"(),;:]*""")
+_CONTROL = re.compile(r"\x1b\[[0-9;]*m|[\x00-\x1f\x7f]")  # colour codes first, then other controls
+
+
+def public_error(exc: BaseException) -> str:
+    """What a client may read of a failed job: the exception's type and the first line of its
+    message, without server paths, generated source or tracebacks, at most
+    :data:`PUBLIC_ERROR_CHARS` characters (the whole exception goes to the log)."""
+    name = type(exc).__name__
+    first = next((line.strip() for line in str(exc).splitlines() if line.strip()), "")
+    if first.startswith(("File ", "Traceback", "During handling")):
+        first = ""
+    first = _PATH.sub("<path>", _CONTROL.sub("", first))
+    if len(first) > PUBLIC_ERROR_CHARS:
+        first = first[: PUBLIC_ERROR_CHARS - 1].rstrip() + "…"
+    return f"{name}: {first}" if first else name
 
 
 # ----------------------------------------------------------------------------------- job inputs

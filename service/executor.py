@@ -4,11 +4,18 @@
 The child process keeps its context as a local variable of its serving loop and hands it to each
 task (``fn(context, *args)``); nothing lives in module globals. A crash of the child fails its
 pending futures with ``BrokenProcessPool``; the next submit starts a new child.
+
+The child dies with its parent: on Linux the kernel kills it (``PR_SET_PDEATHSIG``, armed right
+after start; the children are started from one thread that lives as long as the process, because
+the signal follows the thread that started the child), and everywhere a watchdog thread in the
+child ends it once its parent pid is gone. An exception raised in the child comes back with its
+traceback as its ``__cause__`` (:class:`RemoteTracebackError`): for the log, never for a client.
 """
 
 from __future__ import annotations
 
 import atexit
+import ctypes
 import functools
 import itertools
 import logging
@@ -16,7 +23,11 @@ import multiprocessing
 import os
 import pickle
 import queue
+import signal
+import sys
 import threading
+import time
+import traceback
 import weakref
 from collections.abc import Callable
 from concurrent.futures import Future, InvalidStateError, ThreadPoolExecutor
@@ -29,7 +40,7 @@ from sqlalchemy.orm import Session, sessionmaker
 
 from .db import make_engine, make_sessionmaker
 
-__all__ = ["ComputeContext", "ComputeExecutor", "ContextSpec"]
+__all__ = ["ComputeContext", "ComputeExecutor", "ContextSpec", "RemoteTracebackError"]
 
 log = logging.getLogger("igbt.compute")
 
@@ -95,9 +106,46 @@ class ContextSpec:
 
 
 # ----------------------------------------------------------------------------- the child process
-def _serve(conn: Connection, spec: ContextSpec, nice: int) -> None:
+_PR_SET_PDEATHSIG = 1  # <linux/prctl.h>
+_WATCHDOG_SECONDS = 0.5
+_STOP = -1  # the task id that asks the child to exit
+_GRACE_SECONDS = 5.0  # how long a clean stop waits for the child to end by itself
+
+
+class RemoteTracebackError(Exception):
+    """The traceback of an exception raised in the compute child (set as its ``__cause__``)."""
+
+    def __str__(self) -> str:
+        return str(self.args[0]) if self.args else ""
+
+
+def _die_with_parent(parent_pid: int) -> None:
+    """End this process when ``parent_pid`` (the process that started it) is gone: the kernel's
+    parent-death signal on Linux, and a watchdog thread on the parent pid everywhere (the fallback,
+    and for a parent that died before the signal was armed)."""
+    if sys.platform.startswith("linux"):
+        try:
+            libc = ctypes.CDLL(None, use_errno=True)
+            libc.prctl(_PR_SET_PDEATHSIG, int(signal.SIGKILL), 0, 0, 0)
+        except (OSError, AttributeError):  # no libc prctl: the watchdog alone
+            log.debug("prctl(PR_SET_PDEATHSIG) unavailable")
+    if os.getppid() != parent_pid:  # the parent died before the signal was armed
+        os._exit(1)
+    threading.Thread(target=_watch_parent, args=(parent_pid,), name="igbt-compute-watchdog", daemon=True).start()
+
+
+def _watch_parent(parent_pid: int) -> None:
+    while os.getppid() == parent_pid:  # an orphan is re-parented (to init or a subreaper) at once
+        time.sleep(_WATCHDOG_SECONDS)
+    os._exit(1)
+
+
+def _serve(conn: Connection, spec: ContextSpec, nice: int, parent_pid: int | None = None) -> None:
     """The child's loop: receive ``(task id, pickled (fn, args, with_context))``, run it, send back
-    ``(task id, ok, pickled result or exception)``; ends when the parent goes away."""
+    ``(task id, ok, pickled result or exception, traceback text)``; ends when the parent closes its
+    end of the pipe (a clean stop) or goes away."""
+    if parent_pid is not None:
+        _die_with_parent(parent_pid)
     if nice > 0 and hasattr(os, "nice"):
         os.nice(nice)  # background compute yields the CPU to the request path
     context = spec.open()
@@ -107,22 +155,58 @@ def _serve(conn: Connection, spec: ContextSpec, nice: int) -> None:
                 task_id, blob = conn.recv()
             except (EOFError, OSError):
                 return
+            if task_id == _STOP:
+                return
             conn.send((task_id, *_run_task(context, blob)))
     finally:
         context.close()
+        conn.close()
 
 
-def _run_task(context: ComputeContext, blob: bytes) -> tuple[bool, bytes]:
+def _run_task(context: ComputeContext, blob: bytes) -> tuple[bool, bytes, str | None]:
+    detail = None
     try:
         fn, args, with_context = pickle.loads(blob)  # noqa: S301 - sent by our own parent process
         value = fn(context, *args) if with_context else fn(*args)
         ok = True
     except Exception as exc:  # noqa: BLE001 - every failure goes back to the caller
-        value, ok = exc, False
+        value, ok, detail = exc, False, traceback.format_exc()
     try:
-        return ok, pickle.dumps(value, protocol=pickle.HIGHEST_PROTOCOL)
+        return ok, pickle.dumps(value, protocol=pickle.HIGHEST_PROTOCOL), detail
     except Exception as exc:  # noqa: BLE001 - an unpicklable result or exception
-        return False, pickle.dumps(RuntimeError(f"the compute result could not be sent back: {exc!r} ({value!r})"))
+        error = RuntimeError(f"the compute result could not be sent back: {exc!r} ({value!r})")
+        return False, pickle.dumps(error), detail or traceback.format_exc()
+
+
+# ------------------------------------------------------------------------------ starting children
+_spawn_queue: queue.SimpleQueue[tuple[Any, Future[None]]] = queue.SimpleQueue()
+_spawner: threading.Thread | None = None
+_spawner_lock = threading.Lock()
+
+
+def _start(process: Any) -> None:
+    """Start ``process`` from the one spawner thread (started on first use, alive as long as this
+    process): Linux's parent-death signal fires when the *thread* that started a child ends, and
+    the threads that submit compute (request threads, lanes) may come and go."""
+    global _spawner
+    with _spawner_lock:
+        if _spawner is None or not _spawner.is_alive():
+            _spawner = threading.Thread(target=_spawn_loop, name="igbt-compute-spawner", daemon=True)
+            _spawner.start()
+    done: Future[None] = Future()
+    _spawn_queue.put((process, done))
+    done.result()
+
+
+def _spawn_loop() -> None:
+    while True:
+        process, done = _spawn_queue.get()
+        try:
+            process.start()
+        except BaseException as exc:  # noqa: BLE001 - handed to the caller
+            done.set_exception(exc)
+        else:
+            done.set_result(None)
 
 
 class _Child:
@@ -133,8 +217,8 @@ class _Child:
         self._conn, child_end = mp.Pipe()
         # not a daemon: the compute may start processes of its own (a Dask LocalCluster, a pool);
         # stopped at interpreter exit (below), and it ends by itself when this process dies
-        self.process = mp.Process(target=_serve, args=(child_end, spec, nice), name="igbt-compute")
-        self.process.start()
+        self.process = mp.Process(target=_serve, args=(child_end, spec, nice, os.getpid()), name="igbt-compute")
+        _start(self.process)
         child_end.close()
         self._at_exit = functools.partial(_stop_at_exit, weakref.ref(self))
         atexit.register(self._at_exit)
@@ -170,7 +254,7 @@ class _Child:
     def _receive_loop(self) -> None:
         while True:
             try:
-                task_id, ok, blob = self._conn.recv()
+                task_id, ok, blob, detail = self._conn.recv()
             except (EOFError, OSError):
                 break
             with self._lock:
@@ -181,6 +265,8 @@ class _Child:
                 value = pickle.loads(blob)  # noqa: S301 - sent by our own child process
             except Exception as exc:  # noqa: BLE001
                 ok, value = False, RuntimeError(f"the compute result could not be read: {exc!r}")
+            if not ok and detail and isinstance(value, BaseException):
+                value.__cause__ = RemoteTracebackError(detail)
             _resolve(fut, ok, value)
         self._fail_all("the compute process died")
 
@@ -191,13 +277,21 @@ class _Child:
         for fut in pending:
             _resolve(fut, False, BrokenProcessPool(reason))
 
-    def stop(self) -> None:
-        """Kill the child; its end of the pipe closes, so the receiving thread ends. The pipe is
-        closed only after both threads are done with it (a descriptor closed under a reading
-        thread could be reused by the next child's pipe)."""
+    def stop(self, graceful: bool = False) -> None:
+        """Stop the child; its end of the pipe closes, so the receiving thread ends. ``graceful``
+        (at shutdown): the child is asked to exit, closes its context and ends by itself (its
+        multiprocessing finalizers run, nothing is left to the resource tracker); it is killed
+        if it has not after a few seconds (a task still running), and always without
+        ``graceful`` (a crash, a timeout, a lost claim). The pipe is closed only after both
+        threads are done with it (a descriptor closed under a reading thread could be reused by
+        the next child's pipe)."""
         atexit.unregister(self._at_exit)
         self._fail_all("the compute process was stopped")
+        if graceful and self.process.is_alive():
+            self._outbox.put((_STOP, b""))
         self._outbox.put(None)
+        if graceful:
+            self.process.join(timeout=_GRACE_SECONDS)
         if self.process.is_alive():
             self.process.terminate()
         self.process.join(timeout=5)
@@ -213,7 +307,7 @@ class _Child:
 def _stop_at_exit(ref: weakref.ref[_Child]) -> None:
     child = ref()
     if child is not None and child.process.is_alive():
-        child.stop()
+        child.stop(graceful=True)
 
 
 def _resolve(fut: Future[Any], ok: bool, value: Any) -> None:
@@ -265,18 +359,20 @@ class ComputeExecutor:
             call_args = (self._context, *args) if with_context else args
             return self._threads.submit(fn, *call_args)
 
-    def reset(self) -> None:
-        """Drop the child process (after a crash or timeout: it is killed) or the thread pool."""
+    def reset(self, graceful: bool = False) -> None:
+        """Drop the child process (after a crash or timeout: it is killed; ``graceful``: asked to
+        exit first, see :meth:`_Child.stop`) or the thread pool."""
         with self._lock:
             child, self._child = self._child, None
             threads, self._threads = self._threads, None
             context, self._context = self._context, None
         if child is not None:
-            child.stop()
+            child.stop(graceful=graceful)
         if threads is not None:
             threads.shutdown(wait=False, cancel_futures=True)
         if context is not None:
             context.close()
 
     def shutdown(self) -> None:
-        self.reset()
+        """Stop cleanly: an idle child exits by itself (one still computing is killed after a grace)."""
+        self.reset(graceful=True)

@@ -27,7 +27,8 @@ from sqlalchemy.orm import Session, aliased
 from .models import Job, Study, utcnow
 
 __all__ = [
-    "DESIGN", "DIAGNOSE", "KINDS", "REIDENTIFY", "ClaimedJob", "active_jobs", "claim", "complete", "enqueue", "fail",
+    "DESIGN", "DIAGNOSE", "KINDS", "REIDENTIFY", "ClaimedJob", "active_jobs", "claim", "complete", "completed_by",
+    "enqueue", "fail",
     "heartbeat", "release", "requeue_stale", "set_started_revision",
 ]
 
@@ -125,12 +126,24 @@ def claim(session: Session, worker_id: str, *, now: datetime | None = None,
 
 
 def heartbeat(session: Session, job: ClaimedJob, *, now: datetime | None = None) -> bool:
-    """Extend the claim; ``False`` when it was lost (re-queued by someone else)."""
+    """Extend the claim; ``False`` when it was lost (re-queued, or taken by someone else).
+
+    A claim that our own compute already completed (``done`` under our token: the compute process
+    commits the result before its answer reaches the worker) is not lost: ``True``."""
     res = session.execute(
         update(Job).where(Job.pk == job.pk, Job.claim_token == job.token, Job.status == "running")
         .values(heartbeat_at=now or utcnow())
     )
-    return bool(res.rowcount)  # type: ignore[attr-defined]
+    if res.rowcount:  # type: ignore[attr-defined]
+        return True
+    return completed_by(session, job)
+
+
+def completed_by(session: Session, job: ClaimedJob) -> bool:
+    """Did ``job``'s own claim complete it (status ``done``, claim token still ours)?"""
+    return session.scalar(
+        select(Job.pk).where(Job.pk == job.pk, Job.claim_token == job.token, Job.status == "done")
+    ) is not None
 
 
 def set_started_revision(session: Session, job: ClaimedJob, revision: int) -> None:

@@ -42,7 +42,7 @@ from igbt_core.simulate import Experiment
 
 from . import designs, jobs, models, store
 from .changes import notify_in_transaction
-from .compute import DesignInput, DiagnoseInput, JobInput, ReidentifyInput, run, study_config
+from .compute import DesignInput, DiagnoseInput, JobInput, ReidentifyInput, public_error, run, study_config
 from .db import make_engine, make_sessionmaker, read_session, run_migrations, write_session
 from .executor import ComputeContext, ComputeExecutor
 from .logs import configure_logging
@@ -375,8 +375,9 @@ class Worker:
             outcome = "error"
             if isinstance(exc, BrokenProcessPool | FutureTimeout):
                 self.executor.reset()
-            message = "compute timed out" if isinstance(exc, FutureTimeout) else f"{type(exc).__name__}: {exc}"
-            log.warning("job failed", extra=extra | {"error": message})
+            message = "compute timed out" if isinstance(exc, FutureTimeout) else public_error(exc)
+            # clients read ``message``; the log has the whole exception (the child's traceback as its cause)
+            log.warning("job failed", extra=extra | {"error": message}, exc_info=exc)
             with write_session(self._write) as session:
                 status = jobs.fail(session, job, message, max_attempts=self.settings.job_max_attempts,
                                    backoff_seconds=self.settings.job_retry_backoff_seconds)
@@ -398,22 +399,28 @@ class Worker:
         lost or we stop."""
         future = self.executor.submit_with_context(execute_job, job, plan, self.compute, self.diagnose)
         deadline = time.monotonic() + self.settings.job_timeout_seconds
-        while True:
-            try:
-                return future.result(timeout=min(self.settings.job_heartbeat_seconds, 1.0))
-            except FutureTimeout:
-                pass
-            if time.monotonic() > deadline:
-                raise FutureTimeout()
-            if self._stop.is_set():
-                self.executor.reset()
-                with write_session(self._write) as session:
-                    jobs.release(session, job)
-                return None
-            self._maybe_heartbeat(job)
-            if job.pk in self._lost:
-                self.executor.reset()
-                return None
+        try:
+            while True:
+                try:
+                    return future.result(timeout=min(self.settings.job_heartbeat_seconds, 1.0))
+                except FutureTimeout:
+                    pass
+                if time.monotonic() > deadline:
+                    raise FutureTimeout()
+                if self._stop.is_set():
+                    self.executor.reset()
+                    with write_session(self._write) as session:
+                        jobs.release(session, job)
+                    return None
+                self._maybe_heartbeat(job)
+                if job.pk in self._lost:
+                    if future.done():  # the answer arrived meanwhile: it is the outcome
+                        return future.result()
+                    self.executor.reset()
+                    return None
+        finally:
+            self._lost.discard(job.pk)
+            self._last_beat.pop(job.pk, None)
 
     def _maybe_heartbeat(self, job: jobs.ClaimedJob) -> None:
         now = time.monotonic()
