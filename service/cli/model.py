@@ -29,15 +29,15 @@ class _RefusedError(Exception):
 
 # ------------------------------------------------------------------------------------- check
 def _load(path: Path) -> Any:
-    from igbt_core.errors import SpecError
-    from igbt_core.models import ModelSpec
-
-    try:
+    try:  # read first: an unreadable file is refused before the model code (sympy) is imported
         text = path.read_text()
     except FileNotFoundError:
         raise _RefusedError("", "no such file") from None
     except (OSError, UnicodeDecodeError) as exc:
         raise _RefusedError("", f"cannot read the file ({exc})") from None
+    from igbt_core.errors import SpecError
+    from igbt_core.models import ModelSpec
+
     try:
         return ModelSpec.from_json(text)
     except SpecError as exc:
