@@ -1,7 +1,9 @@
-"""Administration used by the CLI (``igbt admin create-study / create-key``) and no-auth mode."""
+"""Administration used by the CLI (``igbt admin create-study / create-key / revoke-key``), the
+``DELETE /keys/{id}`` route and no-auth mode."""
 
 from __future__ import annotations
 
+import logging
 from collections.abc import Mapping
 from typing import Any
 
@@ -16,9 +18,12 @@ from . import store
 from .compute import build_config, default_config, stored_config
 from .db import make_engine, make_sessionmaker, run_migrations, write_session
 from .errors import AlreadyExistsError, InputValidationError, NotFoundError, field_path, from_core_error
+from .models import ApiKey, utcnow
 from .settings import Settings
 
-__all__ = ["create_key", "create_study", "ensure_study", "resolve_config"]
+__all__ = ["create_key", "create_study", "ensure_study", "resolve_config", "revoke_key", "revoke_key_in"]
+
+log = logging.getLogger("igbt.service")
 
 
 def resolve_config(settings: Settings, config: StudyConfig | Mapping[str, Any] | None) -> StudyConfig:
@@ -88,5 +93,32 @@ def create_key(settings: Settings, study_id: str, role: str, label: str = "") ->
                 raise NotFoundError(f"study {study_id!r} not found", field="study_id")
             _, secret = store.create_key(session, study_id, role, label)
             return secret
+    finally:
+        engine.dispose()
+
+
+def revoke_key_in(session: Session, key_id: str, by: str, study_id: str | None = None) -> ApiKey:
+    """Revoke the key ``key_id`` (of ``study_id`` when given: a key of another study is not found):
+    it answers 401 from the next request on. The row stays, with ``revoked_at`` and ``revoked_by``;
+    revoking a revoked key changes nothing. Raises ``NotFoundError`` (field ``key_id``)."""
+    key = session.get(ApiKey, key_id, with_for_update=True)
+    if key is None or (study_id is not None and key.study_id != study_id):
+        raise NotFoundError(f"key {key_id!r} not found", field="key_id")
+    if key.revoked_at is None:
+        key.revoked_at, key.revoked_by = utcnow(), by[:32]
+        session.flush()
+        log.info("api key revoked", extra={"key_id": key.id, "study_id": key.study_id, "revoked_by": key.revoked_by})
+    return key
+
+
+def revoke_key(settings: Settings, key_id: str, study_id: str | None = None) -> dict[str, Any]:
+    """``igbt admin revoke-key``: revoke ``key_id`` (recorded as revoked by ``cli``); what the key
+    table now holds for it."""
+    engine = _engine(settings)
+    try:
+        with write_session(make_sessionmaker(engine)[1]) as session:
+            key = revoke_key_in(session, key_id, "cli", study_id)
+            return {"id": key.id, "study_id": key.study_id, "role": key.role, "label": key.label,
+                    "revoked_at": key.revoked_at.isoformat() if key.revoked_at else None, "revoked_by": key.revoked_by}
     finally:
         engine.dispose()

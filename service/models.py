@@ -70,6 +70,7 @@ class ApiKey(Base):
     label: Mapped[str] = mapped_column(String(200), default="")
     created_at: Mapped[datetime] = mapped_column(Timestamp, default=utcnow)
     revoked_at: Mapped[datetime | None] = mapped_column(Timestamp, nullable=True)
+    revoked_by: Mapped[str | None] = mapped_column(String(32), nullable=True)  # key id, "cli" or "no-auth"
 
 
 class ModelVersion(Base):

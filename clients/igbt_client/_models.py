@@ -543,6 +543,19 @@ class ApiKey(BaseResponse):
     secret: str
 
 
+class RevokedKey(BaseResponse):
+    """A revoked key (``DELETE /keys/{id}``): it stays in the key table with when and by which key
+    (``"cli"``: ``igbt admin revoke-key``) it was revoked."""
+
+    id: str
+    study_id: str
+    role: str
+    label: str = ""
+    created_at: datetime | None = None
+    revoked_at: datetime
+    revoked_by: str | None = None
+
+
 # ------------------------------------------------------------------------------------------ design
 class Design(BaseResponse):
     """A proposed experiment (``POST /design``). ``status``: ``queued``, ``running``, ``done`` or

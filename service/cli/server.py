@@ -73,12 +73,24 @@ def _cmd_admin(args: argparse.Namespace) -> int:
     settings = _settings(args)
     if args.action == "create-study":
         return _create_study(args, settings)
+    if args.action == "revoke-key":
+        return _revoke_key(args, settings)
     require(bool(args.study), "study", "required with create-key (the study id)")
     from service.admin import create_key
 
     with _database():
         secret = create_key(settings, args.study, args.role, args.label or "")
     print_result({"study_id": args.study, "role": args.role, "secret": secret}, args.json, lambda d: d["secret"])
+    return 0
+
+
+def _revoke_key(args: argparse.Namespace, settings: Any) -> int:
+    require(bool(args.key), "key", "required with revoke-key (the key id, k_…)")
+    from service.admin import revoke_key
+
+    with _database():
+        key = revoke_key(settings, args.key, args.study)
+    print_result(key, args.json, lambda d: f"revoked {d['id']} ({d['role']}) at {d['revoked_at']}")
     return 0
 
 
@@ -129,12 +141,13 @@ def _add_worker(sub: Any) -> argparse.ArgumentParser:
 
 
 def _add_admin(sub: Any) -> argparse.ArgumentParser:
-    p: argparse.ArgumentParser = sub.add_parser("admin", help="create studies and API keys")
-    p.add_argument("action", choices=["create-study", "create-key"])
+    p: argparse.ArgumentParser = sub.add_parser("admin", help="create studies, create and revoke API keys")
+    p.add_argument("action", choices=["create-study", "create-key", "revoke-key"])
     p.add_argument("--database", default=None)
     p.add_argument("--name", default="study", help="(create-study) study name")
     p.add_argument("--config", default=None, help="(create-study) StudyConfig JSON or a file holding it")
-    p.add_argument("--study", default=None, help="(create-key) study id")
+    p.add_argument("--study", default=None, help="(create-key) study id; (revoke-key) the key's study, if given")
+    p.add_argument("--key", default=None, help="(revoke-key) the key id (k_…)")
     p.add_argument("--role", default="write", choices=["read", "write", "admin"])
     p.add_argument("--label", default=None)
     p.add_argument("--json", action="store_true")

@@ -56,6 +56,7 @@ OPERATIONS: dict[Operation, str] = {
     ("POST", "/design/{design_id}/apply"): "design.apply",
     ("GET", "/study"): "study.get",
     ("POST", "/keys"): "keys.create",
+    ("DELETE", "/keys/{key_id}"): "keys.revoke",
 }
 # operations a study's client has no business calling
 NO_CLIENT_METHOD: dict[Operation, str] = {
@@ -101,6 +102,7 @@ CALLS: dict[str, tuple[tuple[Any, ...], dict[str, Any]]] = {
     "design.apply": ((1,), {}),
     "study.get": ((), {}),
     "keys.create": (("read",), {}),
+    "keys.revoke": (("k_000000000000",), {}),  # no such key: 403 for the write key, the request is what counts
 }
 
 

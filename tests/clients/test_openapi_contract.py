@@ -19,6 +19,7 @@ from pydantic import BaseModel
 # service schema → the client model that reads it
 CLIENT_MODEL: dict[str, type[BaseModel]] = {
     "ApiKeyPublic": ig.ApiKey,
+    "ApiKeyRevoked": _models.RevokedKey,
     "BaselinePublic": _models.DiagnosisBaseline,  # a part of DiagnosticsPublic
     "CandidatePublic": _models.CandidateEffect,  # a part of DiagnosticsPublic
     "DesignPublic": ig.Design,

@@ -1,4 +1,4 @@
-"""``client.study`` (the caller's study), ``client.keys`` (issue keys) and ``client.diagnostics``."""
+"""``client.study`` (the caller's study), ``client.keys`` (issue and revoke keys) and ``client.diagnostics``."""
 
 from __future__ import annotations
 
@@ -7,8 +7,8 @@ import time
 
 from .._base_client import parse_response
 from .._exceptions import WaitTimeoutError
-from .._models import ApiKey, Diagnostics, Study
-from ._base import AsyncResource, SyncResource
+from .._models import ApiKey, Diagnostics, RevokedKey, Study
+from ._base import AsyncResource, SyncResource, segment
 
 __all__ = [
     "AsyncDiagnosticsResource", "AsyncKeysResource", "AsyncStudyResource", "DiagnosticsResource", "KeysResource",
@@ -28,6 +28,11 @@ class KeysResource(SyncResource):
         Not retried after the request was sent (a retry could issue two keys)."""
         response = self._client.request("POST", "/keys", json={"role": role, "label": label}, idempotent=False)
         return parse_response(ApiKey, response)
+
+    def revoke(self, key_id: str) -> RevokedKey:
+        """``DELETE /keys/{id}`` (admin key): revoke a key of this study; it answers 401 from then
+        on. Revoking a revoked key answers the same (safe to retry)."""
+        return parse_response(RevokedKey, self._client.request("DELETE", f"/keys/{segment(key_id)}"))
 
 
 MIN_POLL_INTERVAL = 0.25  # s between polls when the server answers ``pending`` at once
@@ -87,6 +92,9 @@ class AsyncKeysResource(AsyncResource):
         response = await self._client.request("POST", "/keys", json={"role": role, "label": label},
                                               idempotent=False)
         return parse_response(ApiKey, response)
+
+    async def revoke(self, key_id: str) -> RevokedKey:
+        return parse_response(RevokedKey, await self._client.request("DELETE", f"/keys/{segment(key_id)}"))
 
 
 class AsyncDiagnosticsResource(AsyncResource):
