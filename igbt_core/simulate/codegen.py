@@ -25,13 +25,18 @@ from igbt_core.models.symbolic import SymbolicSystem
 
 __all__ = ["CompiledModel", "compile_system", "generate_source", "kernel_cache_dir"]
 
-_CODEGEN_VERSION = "3"
+_CODEGEN_VERSION = "4"
 #: identifiers the generated kernels use themselves (arguments, modules, builtins): a model name
 #: among them is renamed to ``_<name>`` in the kernels (model names never start with ``_``)
 _KERNEL_NAMES = frozenset({
     "x", "p", "w", "v", "dx", "J", "Jp", "DJ", "DJp", "y", "Hx", "Hp", "math", "njit", "range", "float",
     "SIG_RHS", "SIG_JAC", "SIG_JACP", "SIG_DJAC", "SIG_OUT", "SIG_DOUT",
 })
+#: numba options of every kernel. ``error_model="numpy"``: a division by zero (an experiment with
+#: ``V = 0``) gives inf/nan, which the integrator reports as a status, instead of a Python exception
+#: that numba cannot raise through a first-class function call: it printed "Exception ignored in:
+#: '<numba.core.cpu.CPUContext>' … ZeroDivisionError" on every call and left the output unwritten.
+_NJIT_OPTIONS = 'cache=True, nogil=True, error_model="numpy"'
 _LOCK = threading.Lock()
 _LOADED: dict[str, CompiledModel] = {}
 
@@ -200,50 +205,50 @@ def generate_source(system: SymbolicSystem, key: str, part: str = "states") -> s
         "",
         "",
     ]
-    jac = [[sp.diff(f[i], xs[j]) for j in range(nx)] for i in range(nx)]
+    jac = [[_diff(f[i], xs[j]) for j in range(nx)] for i in range(nx)]
     if part == "states":
         body = [
-            "@njit(SIG_RHS, cache=True, nogil=True)",
+            f"@njit(SIG_RHS, {_NJIT_OPTIONS})",
             "def rhs(x, p, w, dx):",
             *unpack(),
             *_assignments([(f"dx[{i}]", e) for i, e in enumerate(f)], printer, ind),
             "",
             "",
-            "@njit(SIG_JAC, cache=True, nogil=True)",
+            f"@njit(SIG_JAC, {_NJIT_OPTIONS})",
             "def jac(x, p, w, J):",
             *unpack(),
             *zero("J", nx, nx),
             *_assignments(dense("J", jac), printer, ind),
             "",
             "",
-            "@njit(SIG_OUT, cache=True, nogil=True)",
+            f"@njit(SIG_OUT, {_NJIT_OPTIONS})",
             "def out(x, p, w, y):",
             *unpack(),
             *_assignments([(f"y[{i}]", e) for i, e in enumerate(h)], printer, ind),
             "",
         ]
         return "\n".join(head + body)
-    jacp = [[sp.diff(f[i], ps[j]) for j in range(n_p)] for i in range(nx)]
+    jacp = [[_diff(f[i], ps[j]) for j in range(n_p)] for i in range(nx)]
     # directional derivatives along v: (DJ[v])_il = Σ_k ∂J_il/∂x_k v_k, same for Jp
     dj = [
-        [sum((sp.diff(jac[i][l], xs[k]) * v[k] for k in range(nx)), sp.Integer(0)) for l in range(nx)]
+        [sum((_diff(jac[i][l], xs[k]) * v[k] for k in range(nx)), sp.Integer(0)) for l in range(nx)]
         for i in range(nx)
     ]
     djp = [
-        [sum((sp.diff(jacp[i][j], xs[k]) * v[k] for k in range(nx)), sp.Integer(0)) for j in range(n_p)]
+        [sum((_diff(jacp[i][j], xs[k]) * v[k] for k in range(nx)), sp.Integer(0)) for j in range(n_p)]
         for i in range(nx)
     ]
-    hx = [[sp.diff(h[i], xs[j]) for j in range(nx)] for i in range(ny)]
-    hp = [[sp.diff(h[i], ps[j]) for j in range(n_p)] for i in range(ny)]
+    hx = [[_diff(h[i], xs[j]) for j in range(nx)] for i in range(ny)]
+    hp = [[_diff(h[i], ps[j]) for j in range(n_p)] for i in range(ny)]
     body = [
-        "@njit(SIG_JACP, cache=True, nogil=True)",
+        f"@njit(SIG_JACP, {_NJIT_OPTIONS})",
         "def jacp(x, p, w, Jp):",
         *unpack(),
         *zero("Jp", nx, n_p),
         *_assignments(dense("Jp", jacp), printer, ind),
         "",
         "",
-        "@njit(SIG_DJAC, cache=True, nogil=True)",
+        f"@njit(SIG_DJAC, {_NJIT_OPTIONS})",
         "def djac(x, p, w, v, DJ, DJp):",
         *unpack(with_v=True),
         *zero("DJ", nx, nx),
@@ -251,7 +256,7 @@ def generate_source(system: SymbolicSystem, key: str, part: str = "states") -> s
         *_assignments(dense("DJ", dj) + dense("DJp", djp), printer, ind),
         "",
         "",
-        "@njit(SIG_DOUT, cache=True, nogil=True)",
+        f"@njit(SIG_DOUT, {_NJIT_OPTIONS})",
         "def dout(x, p, w, Hx, Hp):",
         *unpack(),
         *zero("Hx", ny, nx),
@@ -260,6 +265,31 @@ def generate_source(system: SymbolicSystem, key: str, part: str = "states") -> s
         "",
     ]
     return "\n".join(head + body)
+
+
+def _diff(expr: sp.Expr, symbol: sp.Symbol) -> sp.Expr:
+    """∂expr/∂symbol almost everywhere: ``abs``, ``min`` and ``max`` are piecewise smooth, their first
+    derivatives are ``sign``/``Heaviside`` (printed as comparisons) and the ``DiracDelta`` of their
+    second derivatives — zero except on the switching surface, a set of measure zero — is dropped.
+    The forward sensitivities and Jacobians are then those of the smooth branch the state is on."""
+    d = sp.diff(expr, symbol)
+    # sympy leaves d sign(u)/dx unevaluated when it cannot prove u real (u = 5 - m_S/V: V may be 0)
+    pending = {a: _ae_derivative(a) for a in d.atoms(sp.Derivative)}
+    if pending:
+        d = d.xreplace(pending)
+    deltas = d.atoms(sp.DiracDelta)
+    return d.xreplace(dict.fromkeys(deltas, sp.S.Zero)) if deltas else d
+
+
+def _ae_derivative(derivative: sp.Derivative) -> sp.Expr:
+    """An unevaluated first derivative of a piecewise function, almost everywhere."""
+    g, (symbol, order) = derivative.expr, derivative.variable_count[0]
+    if len(derivative.variable_count) == 1 and order == 1:
+        if isinstance(g, sp.sign | sp.Heaviside | sp.DiracDelta):
+            return sp.S.Zero
+        if isinstance(g, sp.Abs):
+            return sp.sign(g.args[0]) * _diff(g.args[0], symbol)
+    raise ValueError(f"cannot differentiate {derivative} for the sensitivity kernels")
 
 
 def _renamed(system: SymbolicSystem) -> dict[sp.Symbol, sp.Symbol]:
