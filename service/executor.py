@@ -40,7 +40,7 @@ from sqlalchemy.orm import Session, sessionmaker
 
 from .db import make_engine, make_sessionmaker
 
-__all__ = ["ComputeContext", "ComputeExecutor", "ContextSpec", "RemoteTracebackError"]
+__all__ = ["ComputeContext", "ComputeExecutor", "ContextSpec", "RemoteTracebackError", "rss_mb"]
 
 log = logging.getLogger("igbt.compute")
 
@@ -310,6 +310,18 @@ def _stop_at_exit(ref: weakref.ref[_Child]) -> None:
         child.stop(graceful=True)
 
 
+def rss_mb(pid: int) -> float | None:
+    """The resident memory (MB) of process ``pid`` from ``/proc/<pid>/status``; ``None`` elsewhere."""
+    try:
+        with open(f"/proc/{pid}/status", encoding="ascii", errors="replace") as fh:
+            for line in fh:
+                if line.startswith("VmRSS:"):
+                    return int(line.split()[1]) / 1024.0
+    except (OSError, ValueError, IndexError):
+        return None
+    return None
+
+
 def _resolve(fut: Future[Any], ok: bool, value: Any) -> None:
     try:
         if ok:
@@ -358,6 +370,13 @@ class ComputeExecutor:
                                                sessions=self._sessions)
             call_args = (self._context, *args) if with_context else args
             return self._threads.submit(fn, *call_args)
+
+    def child_rss_mb(self) -> float | None:
+        """The compute child's resident memory in MB (Linux ``/proc``); ``None``: no child, or unknown."""
+        with self._lock:
+            child = self._child
+        pid = child.process.pid if child is not None else None
+        return None if pid is None else rss_mb(pid)
 
     def reset(self, graceful: bool = False) -> None:
         """Drop the child process (after a crash or timeout: it is killed; ``graceful``: asked to

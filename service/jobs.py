@@ -21,7 +21,7 @@ from dataclasses import dataclass
 from datetime import datetime, timedelta
 from typing import Any
 
-from sqlalchemy import and_, exists, or_, select, text, true, update
+from sqlalchemy import and_, exists, func, or_, select, text, true, update
 from sqlalchemy.orm import Session, aliased
 
 from .models import Job, Study, utcnow
@@ -79,8 +79,15 @@ def active_jobs(session: Session, study_id: str, kind: str) -> list[Job]:
 
 
 def _claimable(now: datetime, kinds: Sequence[str] | None = None):  # type: ignore[no-untyped-def]
+    """Due, and its study runs no job of its kind: the study served least recently first (the last
+    start of a job of that kind, never-served studies before all), then the oldest. Round robin
+    across studies: one that keeps posting cannot keep the worker while another waits."""
     running = aliased(Job)
     reid = aliased(Job)
+    served = aliased(Job)
+    last_served = (select(func.max(served.started_at))
+                   .where(served.study_id == Job.study_id, served.kind == Job.kind, served.pk != Job.pk)
+                   .correlate(Job).scalar_subquery())
     return (
         select(Job.pk)
         .where(Job.status == "queued", Job.available_at <= now,
@@ -90,15 +97,16 @@ def _claimable(now: datetime, kinds: Sequence[str] | None = None):  # type: igno
                or_(Job.kind == REIDENTIFY,
                    ~exists().where(and_(reid.study_id == Job.study_id, reid.kind == REIDENTIFY,
                                         reid.status.in_(("queued", "running"))))))
-        .order_by(Job.available_at, Job.pk)
+        .order_by(last_served.nulls_first(), Job.available_at, Job.pk)
         .limit(1)
     )
 
 
 def claim(session: Session, worker_id: str, *, now: datetime | None = None,
           kinds: Sequence[str] | None = None) -> ClaimedJob | None:
-    """Claim the oldest available job (of ``kinds``, default any) whose study runs no job of its
-    kind (and, for ``diagnose``, has no re-identification queued or running); ``None`` if there is none.
+    """Claim an available job (of ``kinds``, default any) whose study runs no job of its kind (and,
+    for ``diagnose``, has no re-identification queued or running): of the study served least
+    recently, then the oldest; ``None`` if there is none.
 
     PostgreSQL: ``SELECT … FOR UPDATE SKIP LOCKED``; SQLite: one atomic ``UPDATE … WHERE
     status='queued'`` inside the ``BEGIN IMMEDIATE`` transaction.

@@ -51,7 +51,10 @@ class Settings(BaseSettings):
     job_stale_seconds: Annotated[float, Field(gt=0)] = 60.0
     job_max_attempts: Annotated[int, Field(ge=1)] = 3
     job_retry_backoff_seconds: Annotated[float, Field(ge=0)] = 2.0
-    job_timeout_seconds: Annotated[float, Field(gt=0)] = 3600.0
+    job_timeout_seconds: Annotated[float, Field(gt=0)] = 3600.0  # a job's time budget (it fails at once past it)
+    # a job's memory budget: the compute process's resident memory (MB) while it runs; 0: none.
+    # Past it the process is killed and the job fails at once, with the reason.
+    job_memory_limit_mb: Annotated[int, Field(ge=0)] = 4096
     predict_timeout_seconds: Annotated[float, Field(gt=0)] = 60.0
     # workers screen on this Dask cluster ("tcp://host:8786", or "local": a loopback LocalCluster);
     # unset: in their compute process. The client is made and kept by each worker's compute process.
@@ -60,6 +63,11 @@ class Settings(BaseSettings):
     idempotency_ttl_hours: Annotated[float, Field(gt=0)] = 168.0  # Idempotency-Key records kept this long
     maintenance_interval_seconds: Annotated[float, Field(gt=0)] = 300.0  # workers purge expired records
     long_poll_max_seconds: Annotated[float, Field(ge=0)] = 30.0
+    # slow clients: headers not complete this long after connecting (or the previous answer), or a
+    # body not complete this long after its headers, get 408 and the connection is closed
+    request_header_timeout_seconds: Annotated[float, Field(gt=0)] = 10.0
+    request_body_timeout_seconds: Annotated[float, Field(gt=0)] = 30.0
+    max_connections: Annotated[int, Field(gt=0)] = 4096  # uvicorn limit_concurrency (503 beyond; ≤ ulimit -n)
     long_poll_interval_seconds: Annotated[float, Field(gt=0)] = 0.2
     log_level: str = "INFO"
     run_migrations: bool = True

@@ -51,12 +51,17 @@ from .models import utcnow
 from .runner_up import link_runner_up_design
 from .settings import Settings
 
-__all__ = ["Worker", "run_worker"]
+__all__ = ["BudgetExceededError", "Worker", "run_worker"]
 
 log = logging.getLogger("igbt.worker")
 
 Reidentify = Callable[[ReidentifyInput], tuple[dict[str, Any], bytes]]
 Diagnose = Callable[[DiagnoseInput], dict[str, Any]]
+
+
+class BudgetExceededError(Exception):
+    """A job went over its time or memory budget (``Settings.job_timeout_seconds``,
+    ``job_memory_limit_mb``): its compute is stopped and it fails at once (no retry), with this reason."""
 
 
 @dataclass(frozen=True)
@@ -372,14 +377,16 @@ class Worker:
             outcome = "lost" if result is None else str(result)
             self._announce(job.study_id)
         except Exception as exc:
-            outcome = "error"
-            if isinstance(exc, BrokenProcessPool | FutureTimeout):
+            over_budget = isinstance(exc, BudgetExceededError)
+            outcome = "over_budget" if over_budget else "error"
+            if isinstance(exc, BrokenProcessPool | FutureTimeout | BudgetExceededError):
                 self.executor.reset()
-            message = "compute timed out" if isinstance(exc, FutureTimeout) else public_error(exc)
+            message = public_error(exc)
             # clients read ``message``; the log has the whole exception (the child's traceback as its cause)
             log.warning("job failed", extra=extra | {"error": message}, exc_info=exc)
+            attempts = job.attempts if over_budget else self.settings.job_max_attempts  # a budget: no retry
             with write_session(self._write) as session:
-                status = jobs.fail(session, job, message, max_attempts=self.settings.job_max_attempts,
+                status = jobs.fail(session, job, message, max_attempts=attempts,
                                    backoff_seconds=self.settings.job_retry_backoff_seconds)
                 self._changed(session, job.study_id)
                 if status == "failed":
@@ -405,8 +412,7 @@ class Worker:
                     return future.result(timeout=min(self.settings.job_heartbeat_seconds, 1.0))
                 except FutureTimeout:
                     pass
-                if time.monotonic() > deadline:
-                    raise FutureTimeout()
+                self._check_budget(deadline)
                 if self._stop.is_set():
                     self.executor.reset()
                     with write_session(self._write) as session:
@@ -421,6 +427,16 @@ class Worker:
         finally:
             self._lost.discard(job.pk)
             self._last_beat.pop(job.pk, None)
+
+    def _check_budget(self, deadline: float) -> None:
+        """Raise :class:`BudgetExceededError` past the job's time budget or memory budget."""
+        if time.monotonic() > deadline:
+            raise BudgetExceededError(f"time budget exceeded: over {self.settings.job_timeout_seconds:g} s "
+                                      "(job_timeout_seconds)")
+        limit = self.settings.job_memory_limit_mb
+        rss = self.executor.child_rss_mb() if limit else None
+        if rss is not None and rss > limit:
+            raise BudgetExceededError(f"memory budget exceeded: {rss:.0f} MB > {limit} MB (job_memory_limit_mb)")
 
     def _maybe_heartbeat(self, job: jobs.ClaimedJob) -> None:
         now = time.monotonic()

@@ -196,3 +196,68 @@ def test_public_error_keeps_the_type_and_the_first_line_without_paths() -> None:
     assert public_error(KeyError("m_X")) == "KeyError: 'm_X'"
     long = public_error(ValueError("x" * 5000))
     assert len(long) <= 220 and long.endswith("…")
+
+
+# --------------------------------------------------------------------------- fairness, budgets
+def test_claims_go_round_robin_across_studies(env: Env) -> None:
+    """Study A was just served and asked again before B asked at all: B goes first (oldest-first
+    alone would hand A the worker again, and again while A keeps posting)."""
+    writer = env.app.state.write_sessions
+    a, b = env.study, env.other_study
+    with write_session(writer) as s:
+        jobs.enqueue(s, a, 1)
+    with write_session(writer) as s:
+        first = jobs.claim(s, "w")
+    assert first is not None and first.study_id == a
+    with write_session(writer) as s:
+        jobs.enqueue(s, a, 2)  # A posts again while its job runs ...
+    time.sleep(0.01)
+    with write_session(writer) as s:
+        jobs.enqueue(s, b, 1)  # ... then B asks for the first time
+        assert jobs.complete(s, first, 1)
+    with write_session(writer) as s:
+        second = jobs.claim(s, "w")
+        assert second is not None and second.study_id == b
+    with write_session(writer) as s:
+        third = jobs.claim(s, "w")  # A's job waited one turn, not forever
+        assert third is not None and third.study_id == a
+
+
+def _sleeps(job: ReidentifyInput) -> Any:
+    time.sleep(30)
+    return _compute_ok(job)
+
+
+def _hogs_memory(job: ReidentifyInput) -> Any:
+    import numpy as np
+
+    block = np.ones(200 * 1024 * 1024 // 8)  # 200 MB, touched
+    time.sleep(30)
+    return {"status": "ok", "parameters": {}, "objective": float(block[0]), "seed": 0}, b""
+
+
+@pytest.mark.parametrize(("overrides", "compute", "reason"), [
+    ({"job_timeout_seconds": 1.0}, _sleeps, "time budget exceeded: over 1 s (job_timeout_seconds)"),
+    ({"compute_isolation": "process"}, _hogs_memory, "memory budget exceeded: "),
+], ids=["time", "memory"])
+def test_a_job_over_its_budget_fails_at_once_with_the_reason(env: Env, overrides: dict[str, Any],
+                                                             compute: Any, reason: str) -> None:
+    env.post("/experiments", EXPERIMENT)
+    env.post("/experiments/AV1/measurements", {"measurements": [{"t": 1.0, "output": "c_S", "value": 21.0}]})
+    settings = make_settings(env.settings.database_url, **overrides)
+    worker = Worker(settings, engine=env.app.state.engine, compute=compute, worker_id="w")
+    if compute is _hogs_memory:  # the idle child's own memory, and 100 MB: the 200 MB block is over it
+        assert worker.executor.submit(int, "1").result(timeout=120) == 1
+        idle = worker.executor.child_rss_mb()
+        assert idle is not None
+        worker.settings = make_settings(env.settings.database_url, job_memory_limit_mb=int(idle) + 100,
+                                        **overrides)
+    t0 = time.monotonic()
+    try:
+        assert worker.run_once() is True
+    finally:
+        worker.executor.shutdown()
+    assert time.monotonic() - t0 < 20  # stopped, not run to its end
+    body = env.client.get("/estimate", headers=env.h("read")).json()
+    assert body["status"] == "failed" and body["job"]["status"] == "failed" and body["job"]["attempts"] == 1
+    assert body["error"].startswith("BudgetExceededError: " + reason), body["error"]
