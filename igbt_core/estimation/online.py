@@ -67,6 +67,7 @@ from igbt_core.simulate.initial_states import extend_experiments
 __all__ = [
     "GRID_POINTS",
     "Estimate",
+    "FitFailedError",
     "Measurement",
     "OnlineState",
     "PredictionInputError",
@@ -332,6 +333,11 @@ def _no_data(
 
 
 # ----------------------------------------------------------------------------------- the update
+class FitFailedError(ArithmeticError):
+    """The refinement found no parameter value with a finite objective Φ: the update fails (the
+    service stores a ``failed`` estimate, with no objective and no NRMSE)."""
+
+
 def reidentify(
     config: StudyConfig,
     experiments: Sequence[Experiment],
@@ -370,6 +376,9 @@ def reidentify(
     t0 = time.perf_counter()
     fit = refine(config, state, problem, choose_starts(config, state, box, ranking, rng), new_sims)
     timings["refinement_s"] = time.perf_counter() - t0
+    if not math.isfinite(float(fit.best.phi)):  # never an "ok" estimate with objective null, NRMSE 0
+        raise FitFailedError("no start reached a finite objective: the model's simulations of the fit "
+                             "experiments fail or give non-finite outputs for every parameter value tried")
     t0 = time.perf_counter()
     summary = summarise(config, compiled, problem, fit, box, experiments, measurements)
     timings["uncertainty_s"] = time.perf_counter() - t0
