@@ -14,7 +14,7 @@ import sympy as sp
 from igbt_core.identifiability._modp import PRIME
 from igbt_core.models.symbolic import SymbolicSystem
 
-_SUPPORTED = "+, -, *, /, integer powers, exp and log"
+_SUPPORTED = "+, -, *, /, integer powers, exp, log and tanh"
 
 
 # --------------------------------------------------------------------------------------------
@@ -56,6 +56,15 @@ def _exact_number(expr: sp.Expr) -> Fraction:
         return _to_fraction(float(sp.N(expr, 17)))
     except (TypeError, ValueError) as exc:
         raise ValueError(f"unsupported numeric term {expr} (not a finite real number)") from exc
+
+
+def _tanh_as_exp(expr: sp.Expr) -> sp.Expr:
+    """``tanh(a)`` written as ``1 - 2/(exp(2a) + 1)`` (an identity), so the rank test sees one
+    exp node: its value at t = 0 is generic like every exp's (``_check_independent`` then also
+    refuses ``tanh(a)`` beside ``exp(a)`` or ``exp(2a)``, whose values would be dependent)."""
+    if not expr.has(sp.tanh):
+        return expr
+    return expr.replace(sp.tanh, lambda a: 1 - 2 / (sp.exp(2 * a) + 1))
 
 
 def _rationalise(expr: sp.Expr) -> sp.Expr:
@@ -305,8 +314,8 @@ def _compile(
     if len(system.rhs) != len(system.states):
         raise ValueError("system.rhs must have one expression per state")
     # already sympy objects built by the safe parser: no sympify of any text here
-    exprs = [_rationalise(e) for e in system.rhs]
-    exprs += [_rationalise(system.outputs[i]) for i in output_index]
+    exprs = [_tanh_as_exp(_rationalise(e)) for e in system.rhs]
+    exprs += [_tanh_as_exp(_rationalise(system.outputs[i])) for i in output_index]
     _check_independent(exprs)
     replacements, reduced = sp.cse(exprs, symbols=sp.numbered_symbols("cse", cls=sp.Dummy))
     compiler = _Compiler(system, relaxed, varying)
