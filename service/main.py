@@ -5,6 +5,7 @@ from __future__ import annotations
 import logging
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
+from typing import Any
 
 from fastapi import FastAPI
 from starlette.middleware.gzip import GZipMiddleware
@@ -20,13 +21,13 @@ from .executor import ComputeExecutor
 from .ingest import GroupCommitter
 from .logs import configure_logging
 from .metrics import Metrics
-from .middleware import BodyLimitMiddleware, RequestLogMiddleware
+from .middleware import BodyLimitMiddleware, RequestLogMiddleware, header_timeout_protocol
 from .routes import design, diagnostics, estimate, experiments, health, measurements, model, study
 from .settings import Settings, is_loopback
 from .validation import ModelCache
 from .worker import Worker
 
-__all__ = ["create_app", "run_server"]
+__all__ = ["create_app", "run_server", "server_options"]
 
 log = logging.getLogger("igbt.service")
 
@@ -123,11 +124,28 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         app.include_router(module.router)
     app.include_router(__import__(f"{__package__}.dashboard", fromlist=["router"]).router)  # GET / (dashboard)
     app.include_router(__import__(f"{__package__}.api_docs", fromlist=["router"]).router)  # GET /docs
-    app.add_middleware(BodyLimitMiddleware, max_bytes=settings.max_body_bytes)
+    app.add_middleware(BodyLimitMiddleware, max_bytes=settings.max_body_bytes,
+                       timeout=settings.request_body_timeout_seconds)
     # large answers compressed (in a thread); event streams and already-compressed answers pass as they are
     app.add_middleware(GZipMiddleware, minimum_size=GZIP_MIN_BYTES, compresslevel=6)
     app.add_middleware(RequestLogMiddleware, metrics=metrics)
     return app
+
+
+def server_options(settings: Settings) -> dict[str, Any]:
+    """uvicorn's options for ``settings``: slow request headers time out (408, see
+    :func:`service.middleware.header_timeout_protocol`), at most ``max_connections`` concurrent
+    connections (kept below the open-file limit), a listen backlog to match."""
+    import resource
+
+    soft, _ = resource.getrlimit(resource.RLIMIT_NOFILE)
+    limit = settings.max_connections
+    if soft != resource.RLIM_INFINITY and limit > soft - 64:  # the database, logs and compute pipes need some
+        limit = max(soft - 64, 1)
+        log.warning("max_connections lowered to the open-file limit", extra={"max_connections": limit, "nofile": soft})
+    return {"host": settings.host, "port": settings.port, "log_config": None, "access_log": False,
+            "http": header_timeout_protocol(settings.request_header_timeout_seconds),
+            "limit_concurrency": limit, "backlog": min(max(limit, 128), 4096)}
 
 
 def run_server(settings: Settings | None = None) -> None:
@@ -137,5 +155,4 @@ def run_server(settings: Settings | None = None) -> None:
     settings = settings or Settings()
     app = create_app(settings)
     log.info("serving", extra={"host": settings.host, "port": settings.port, "no_auth": settings.no_auth})
-    uvicorn.run(app, host=settings.host, port=settings.port, log_config=None, access_log=False,
-                timeout_graceful_shutdown=10)
+    uvicorn.run(app, **server_options(settings), timeout_graceful_shutdown=10)
