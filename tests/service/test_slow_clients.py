@@ -114,7 +114,7 @@ def test_many_slow_bodies_at_once_are_all_closed(served: tuple[int, str]) -> Non
     with ThreadPoolExecutor(100) as pool:
         results = list(pool.map(lambda _: _trickle(port, head, body, seconds=BODY_TIMEOUT + 20), range(100)))
     # every one closed by the server in time (a reset may swallow the 408 itself)
-    assert BODY_TIMEOUT - 0.5 <= min(after for _, after, _ in results)
+    assert min(after for _, after, _ in results) >= BODY_TIMEOUT - 0.5
     assert max(after for _, after, _ in results) < BODY_TIMEOUT + 10
     answered = [_status_and_body(got)[0] for got, _, _ in results if got]
     assert answered and set(answered) == {408}
