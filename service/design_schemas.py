@@ -31,7 +31,8 @@ UtcDatetime = Annotated[datetime, AfterValidator(_utc)]
 
 
 class _In(BaseModel):
-    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
+    # strict like every request body (service.schemas): "5" and true are not numbers
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False, strict=True)
 
 
 class DesignConstraintsIn(_In):

@@ -2,7 +2,9 @@
 ``service.diagnosis_schemas``; design: ``service.design_schemas``).
 
 Inputs forbid unknown fields and non-finite numbers (``NaN``/``Infinity`` literals, overflowing
-``1e999``); errors then name the field, e.g. ``measurements[3].sigma``.
+``1e999``) and are strict: a number sent as a string (``"5"``) or a boolean (``true``) is refused,
+an integer is accepted where a float is expected; errors then name the field, e.g.
+``measurements[3].sigma``.
 """
 
 from __future__ import annotations
@@ -41,7 +43,10 @@ Role = Literal["fit", "validate"]
 
 
 class _In(BaseModel):
-    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
+    """A request body: unknown fields, non-finite numbers and coercion are refused (strict: a
+    number must be a JSON number — ``"5"`` and ``true`` are not; an integer is a valid float)."""
+
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False, strict=True)
 
 
 class _Out(BaseModel):
