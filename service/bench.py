@@ -28,7 +28,7 @@ from typing import Any
 import httpx
 import numpy as np
 
-__all__ = ["bench_service"]
+__all__ = ["bench_scale", "bench_service"]
 
 
 def _free_port() -> int:
@@ -272,3 +272,120 @@ def bench_service(
         "config": config,
         "database": "sqlite (WAL, synchronous=FULL)",
     }
+
+
+# --------------------------------------------------------------------------------- scale
+SCALE_CONFIG = {"model": "fedbatch", "n_sim": 40, "n_best": 5, "n_ref": 1, "max_nfev": 20, "seed": 3}
+
+
+def _descendants(pid: int) -> list[int]:
+    """Every process below ``pid`` (Linux ``/proc``; empty elsewhere)."""
+    found: list[int] = []
+    todo = [pid]
+    while todo:
+        parent = todo.pop()
+        try:
+            tids = os.listdir(f"/proc/{parent}/task")
+        except OSError:
+            continue
+        for tid in tids:
+            try:
+                children = Path(f"/proc/{parent}/task/{tid}/children").read_text().split()
+            except OSError:
+                continue
+            for c in map(int, children):
+                if c not in found:
+                    found.append(c)
+                    todo.append(c)
+    return found
+
+
+class _RssPeak:
+    """Samples the largest resident memory of the server's descendants (the compute children)."""
+
+    def __init__(self, pid: int) -> None:
+        import threading
+
+        from .executor import rss_mb
+
+        self.pid, self._rss, self.peak_mb = pid, rss_mb, 0.0
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._loop, daemon=True)
+        self._thread.start()
+
+    def _loop(self) -> None:
+        while not self._stop.wait(0.2):
+            sizes = [self._rss(p) or 0.0 for p in _descendants(self.pid)]
+            self.peak_mb = max([self.peak_mb, *sizes])
+
+    def stop(self) -> float:
+        self._stop.set()
+        self._thread.join(5)
+        return self.peak_mb
+
+
+def _scale_one(n_experiments: int, updates: int, tmp: Path) -> dict[str, Any]:
+    """One study of ``n_experiments`` copies of the case study's AV1/AV2 with all their data
+    (48 measurements each): the first estimate, then ``updates`` one-point updates (POST → the
+    estimate of that revision), with the compute children's peak RSS during the updates."""
+    from igbt_core.study.casestudy import experiments, load_data
+    from service.settings import Settings
+
+    from .admin import create_key, create_study
+
+    db = f"sqlite:///{tmp}/scale-{n_experiments}.db"
+    settings = Settings(database_url=db, inprocess_worker=False)
+    study = create_study(settings, f"scale-{n_experiments}", SCALE_CONFIG)
+    key = create_key(settings, study, "write")
+    server = _start_server(tmp, db)
+    templates = {e.id: e.to_json() for e in experiments() if e.id in ("AV1", "AV2")}
+    data = load_data()
+    outputs = ("c_S", "c_X", "c_P")
+    try:
+        c = httpx.Client(base_url=server.url, headers={"Authorization": f"Bearer {key}"}, timeout=600)
+        rev = 0
+        for k in range(n_experiments):
+            name = ("AV1", "AV2")[k % 2]
+            body = dict(templates[name], id=f"E{k:03d}")
+            body.pop("t_out")
+            c.post("/experiments", json=body).raise_for_status()
+            ms = [{"t": float(t), "output": o, "value": float(data[name][o][i])}
+                  for i, t in enumerate(data[name]["t"]) for o in outputs]
+            r = c.post(f"/experiments/E{k:03d}/measurements", json={"measurements": ms})
+            r.raise_for_status()
+            rev = int(r.json()["revision"])
+        t0 = time.monotonic()
+        _wait_estimate(c, rev)
+        first = time.monotonic() - t0
+        peak = _RssPeak(server.proc.pid)
+        seconds = []
+        for u in range(updates):  # a repeated measurement of AV1's first point, a little later each time
+            m = {"t": 3.0 + 0.01 * (u + 1), "output": "c_X", "value": float(data["AV1"]["c_X"][0])}
+            t0 = time.monotonic()
+            r = c.post("/experiments/E000/measurements", json={"measurements": [m]})
+            r.raise_for_status()
+            _wait_estimate(c, int(r.json()["revision"]))
+            seconds.append(time.monotonic() - t0)
+        rss = peak.stop()
+        return {"experiments": n_experiments, "measurements": 48 * n_experiments + updates,
+                "first_estimate_s": first, "update_s_median": float(np.median(seconds)),
+                "update_s": seconds, "compute_rss_peak_mb": rss}
+    finally:
+        server.stop()
+
+
+def _wait_estimate(c: httpx.Client, revision: int, limit: float = 1800.0) -> dict[str, Any]:
+    deadline = time.monotonic() + limit
+    while time.monotonic() < deadline:
+        est = c.get("/estimate", params={"min_revision": revision, "wait": 60}).json()
+        if est.get("revision") is not None and est["revision"] >= revision:
+            return dict(est)
+    raise RuntimeError(f"no estimate of revision {revision} within {limit:g} s")
+
+
+def bench_scale(sizes: tuple[int, ...] = (3, 50, 200), updates: int = 3) -> dict[str, Any]:
+    """``igbt bench scale``: update time and compute memory as a study grows (``sizes``
+    experiments of 48 measurements each, a light screening config), each on its own server."""
+    with tempfile.TemporaryDirectory(prefix="igbt-bench-scale-") as tmp:
+        rows = [_scale_one(n, updates, Path(tmp)) for n in sizes]
+    return {"config": SCALE_CONFIG, "updates": updates, "rows": rows}

@@ -197,6 +197,20 @@ def _waiting(args: argparse.Namespace) -> tuple[dict[str, Any], Callable[[dict[s
     return data, _human_waiting
 
 
+def _human_scale(d: dict[str, Any]) -> str:
+    rows = [f"{r['experiments']:>4} experiments {r['measurements']:>6} measurements: update "
+            f"{r['update_s_median']:.2f} s (median of {d['updates']}), first estimate {r['first_estimate_s']:.1f} s, "
+            f"compute RSS peak {r['compute_rss_peak_mb']:.0f} MB" for r in d["rows"]]
+    return "\n".join(rows)
+
+
+def _scale(args: argparse.Namespace) -> tuple[dict[str, Any], Callable[[dict[str, Any]], str]]:
+    from service.bench import bench_scale
+
+    sizes = tuple(int(x) for x in args.sizes.split(","))
+    return bench_scale(sizes=sizes, updates=args.repeats), _human_scale
+
+
 #: benchmark name → runner returning (JSON result, human formatter); the order is the CLI's
 _BENCHMARKS: dict[str, Callable[[argparse.Namespace], tuple[dict[str, Any], Callable[[dict[str, Any]], str]]]] = {
     "simulate": _simulate,
@@ -207,6 +221,7 @@ _BENCHMARKS: dict[str, Callable[[argparse.Namespace], tuple[dict[str, Any], Call
     "calibration": _calibration,
     "cli": _cli,
     "waiting": _waiting,
+    "scale": _scale,
 }
 
 
@@ -231,6 +246,7 @@ def add_parser(sub: Any) -> argparse.ArgumentParser:
     p.add_argument("--experiments", type=int, default=3, help="(waiting) experiments in the stored estimate")
     p.add_argument("--seconds", type=float, default=20.0, help="(waiting) seconds of latency samples")
     p.add_argument("--baseline-ref", default=None, help="(waiting) commit measured first, from a git worktree")
+    p.add_argument("--sizes", default="3,50,200", help="(scale) experiments per study, comma-separated")
     p.add_argument("--json", action="store_true")
     return p
 
