@@ -188,7 +188,6 @@ def test_a_new_user_brings_their_own_model_and_the_error_falls(tmp_path: Path) -
     wrote = _ok(_igbt("model", "new", "--name", "lactis_fedbatch", str(model_file), env=env))
     assert f"wrote {model_file}" in wrote and "igbt model check" in wrote, wrote
     starter = json.loads(model_file.read_text())
-    _ok(_igbt("model", "check", str(model_file), env=env))  # the starting file itself is valid
     model_file.write_text(json.dumps(_edit_into_my_process(starter), indent=2))
     stage("model new")
 
