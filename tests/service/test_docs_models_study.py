@@ -1,8 +1,9 @@
-"""docs/models.md says its worked example's study config is what ``igbt admin create-study --config
-FILE`` takes, and that an experiment may give its initial state as concentrations with the volume.
-Run both through the service: the page's config (its ```python block, over the page's model file)
-goes through the command line into a SQLite study, and the page's experiment Y1 is accepted by
-``POST /experiments`` of that study as written."""
+"""The docs/models.md examples that name the service, not only the core: the worked example's study
+config is what ``igbt admin create-study --config FILE`` takes, an experiment may give its initial
+state as concentrations with the volume, and the page's identifiability commands
+(``igbt model check --initial-conditions known --inputs time_varying``, the study setting
+``identifiability`` and a bad value of it). The page's config (its ```python block, over the page's
+model file) goes through the command line into a SQLite study whose app serves it."""
 
 from __future__ import annotations
 
@@ -13,6 +14,7 @@ import re
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 from fastapi.testclient import TestClient
 
@@ -79,5 +81,63 @@ def test_the_pages_config_creates_a_study_through_the_cli_that_takes_its_experim
             stored = client.get(f"/experiments/{run.id}").json()
             assert stored["initial_state"] == body["initial_state"] and stored["inputs"] == body["inputs"], stored
             assert client.get("/study").json()["name"] == "yeast"
+    finally:
+        app.state.engine.dispose()
+
+
+def _cli_text(*argv: str) -> tuple[int, str, str]:
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        code = main(list(argv))
+    return code, out.getvalue(), err.getvalue()
+
+
+def _printed_m_id(text: str) -> tuple[str, list[list[str]]]:
+    """The assumption line and the rows (parameter, X/. per output) of ``igbt model check``'s M_id."""
+    lines = text.splitlines()
+    start = lines.index("structural identifiability M_id (X: identifiable from that output alone)")
+    assumption = lines[start + 1].strip().removeprefix("assumption: ")
+    rows = []
+    for line in lines[start + 3:]:
+        if line.strip().startswith("from all outputs jointly"):
+            break
+        rows.append(line.split())
+    return assumption, rows
+
+
+def test_the_pages_identifiability_commands(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """``igbt model check --initial-conditions known --inputs time_varying`` prints the core's M_id under
+    that assumption; ``igbt admin create-study`` with the page's ``identifiability`` setting stores it
+    (GET /study), and a bad value is refused naming ``identifiability.known_values.E``, storing nothing."""
+    from igbt_core.identifiability import structural_identifiability
+
+    monkeypatch.chdir(tmp_path)
+    config, _ = _page_examples(tmp_path)
+    code, out, err = _cli_text("model", "check", "yeast.json", "--initial-conditions", "known", "--inputs",
+                               "time_varying")
+    assert code == 0 and err == "", err
+    assumption, rows = _printed_m_id(out)
+    spec = ModelSpec.from_json((tmp_path / "yeast.json").read_text())
+    ref = structural_identifiability(spec.to_symbolic(), initial_conditions="known", inputs="time_varying",
+                                     rng=np.random.default_rng(0))
+    assert assumption == ref.assumption and assumption.startswith("initial conditions known"), assumption
+    assert [r[0] for r in rows] == list(ref.parameters) == list(spec.parameter_names)
+    assert [[int(c == "X") for c in r[1:]] for r in rows] == ref.m_id.T.astype(int).tolist(), rows
+
+    database = f"sqlite:///{tmp_path}/igbt.db"
+    setting = {"initial_conditions": "known", "inputs": "time_varying"}
+    (tmp_path / "known.json").write_text(json.dumps({**config, "identifiability": setting}))
+    (tmp_path / "bad.json").write_text(json.dumps({**config, "identifiability": {"known_values": {"E": "zero"}}}))
+    code, out, err = _cli_text("admin", "create-study", "--database", database, "--name", "y", "--config", "bad.json")
+    assert code == 2 and out == "", out
+    assert err.strip().splitlines() == [err.strip()] and "config.identifiability.known_values.E" in err, err
+    study = _cli("admin", "create-study", "--database", database, "--name", "y", "--config", "known.json",
+                 "--json")["study_id"]  # the name is free: the refused config stored nothing
+    key = _cli("admin", "create-key", "--database", database, "--study", study, "--role", "read", "--json")["secret"]
+    app = create_app(Settings(database_url=database, inprocess_worker=False, log_level="WARNING"))
+    try:
+        with TestClient(app) as client:
+            stored = client.get("/study", headers={"Authorization": f"Bearer {key}"}).json()["config"]
+            assert {k: stored["identifiability"][k] for k in setting} == setting, stored["identifiability"]
     finally:
         app.state.engine.dispose()
