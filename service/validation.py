@@ -175,15 +175,20 @@ class MeasurementLimits:
         self.nonnegative_outputs = nonnegative_outputs
 
 
-def measurement_limits(spec_json: Mapping[str, Any], noise_json: Mapping[str, Any] | None,
-                       initial_state: Mapping[str, float], constants: Mapping[str, float], *,
-                       models: ModelCache | None = None) -> MeasurementLimits:
-    """The limits for the measurements of one experiment. The experiment's scale is the largest of
-    1, its initial values, its constants and the model's constants (magnitudes): no state of a
-    cultivation grows a million-fold beyond what it starts with or is fed (``c_S_in``)."""
+_MODEL_FACTS: dict[str, tuple[frozenset[str], float]] = {}  # content hash → (non-negative outputs, constants' scale)
+_MODEL_FACTS_LOCK = threading.Lock()
+
+
+def _model_facts(spec_json: Mapping[str, Any], content_hash: str | None,
+                 models: ModelCache | None) -> tuple[frozenset[str], float]:
+    """The non-negative outputs of a model and the largest magnitude of its constants, by content
+    hash (ingest then neither parses the spec nor runs sympy once the model is known)."""
+    if content_hash is not None:
+        with _MODEL_FACTS_LOCK:
+            hit = _MODEL_FACTS.get(content_hash)
+        if hit is not None:
+            return hit
     spec, system = (models if models is not None else ModelCache(size=1)).get(spec_json)
-    scale = max([1.0, *(abs(float(v)) for v in initial_state.values()),
-                 *(abs(float(v)) for v in constants.values()), *(abs(float(v)) for v in spec.constants.values())])
     nonneg = {s.name for s in spec.states if s.nonnegative}
     volumes = volume_states(system)
     outputs = set()
@@ -191,8 +196,27 @@ def measurement_limits(spec_json: Mapping[str, Any], noise_json: Mapping[str, An
         state, volume = _state_of(system, name)
         if state in nonneg and (volume is None or volume in volumes):
             outputs.add(name)
+    facts = (frozenset(outputs), max([0.0, *(abs(float(v)) for v in spec.constants.values())]))
+    if content_hash is not None:
+        with _MODEL_FACTS_LOCK:
+            if len(_MODEL_FACTS) >= 256:
+                _MODEL_FACTS.clear()
+            _MODEL_FACTS[content_hash] = facts
+    return facts
+
+
+def measurement_limits(spec_json: Mapping[str, Any], noise_json: Mapping[str, Any] | None,
+                       initial_state: Mapping[str, float], constants: Mapping[str, float], *,
+                       models: ModelCache | None = None, content_hash: str | None = None) -> MeasurementLimits:
+    """The limits for the measurements of one experiment. The experiment's scale is the largest of
+    1, its initial values, its constants and the model's constants (magnitudes): no state of a
+    cultivation grows a million-fold beyond what it starts with or is fed (``c_S_in``).
+    ``content_hash``: the model version's hash, to reuse what is known of the model."""
+    outputs, model_scale = _model_facts(spec_json, content_hash, models)
+    scale = max([1.0, model_scale, *(abs(float(v)) for v in initial_state.values()),
+                 *(abs(float(v)) for v in constants.values())])
     noise = NoiseModel.from_dict(noise_json) if noise_json else NoiseModel.case_study()
-    return MeasurementLimits(noise, min(MAGNITUDE_MAX, VALUE_SCALE_FACTOR * scale), outputs)
+    return MeasurementLimits(noise, min(MAGNITUDE_MAX, VALUE_SCALE_FACTOR * scale), set(outputs))
 
 
 def check_measurement(limits: MeasurementLimits, field: str, output: str, value: float,

@@ -43,14 +43,23 @@ from ..schemas import (
     MeasurementsCreate,
     MeasurementsPublic,
 )
-from ..validation import T_MAX, check_measurement, measurement_limits
-from ._common import experiment_or_404, spec_of, wake_worker
+from ..validation import T_MAX, MeasurementLimits, ModelCache, check_measurement, measurement_limits
+from ._common import experiment_or_404, wake_worker
 
 router = APIRouter(prefix="/experiments", tags=["measurements"], responses=error_responses(422))
 
 IdempotencyKey = Annotated[str | None, Header(alias="Idempotency-Key", min_length=1, max_length=200,
                                               pattern=r"^[\x21-\x7e]+$",
                                               description="retry-safe: the same key and body store once")]
+
+
+def _limits(session: Session, study: Study, exp: Experiment, models: ModelCache) -> tuple[MeasurementLimits, set[str]]:
+    """What the experiment's measurements may be (``service.validation``) and the model's outputs."""
+    mv = store.get_model_version(session, study.id, study.model_version)
+    assert mv is not None, "every study has its current model version"
+    limits = measurement_limits(mv.spec, study.config.get("noise"), exp.initial_state, exp.constants, models=models,
+                                content_hash=mv.content_hash)
+    return limits, set(mv.spec["outputs"])
 
 
 def _fingerprint(experiment_id: str, body: MeasurementsCreate) -> str:
@@ -84,9 +93,7 @@ def post_measurements(experiment_id: str, body: MeasurementsCreate, principal: W
                                                    field="Idempotency-Key")
                 return record.response, record.status_code, {"Idempotent-Replayed": "true"}, 0
         exp = experiment_or_404(session, study.id, experiment_id)
-        spec = spec_of(session, study)
-        outputs = set(spec["outputs"])
-        limits = measurement_limits(spec, study.config.get("noise"), exp.initial_state, exp.constants, models=models)
+        limits, outputs = _limits(session, study, exp, models)
         for i, m in enumerate(body.measurements):
             if m.output not in outputs:
                 raise InputValidationError(f"unknown output {m.output!r}; the model has {', '.join(sorted(outputs))}",
@@ -189,8 +196,7 @@ def correct_measurement(experiment_id: str, measurement_id: MeasurementId, body:
         study = store.lock_study(session, principal.study_id)
         exp = experiment_or_404(session, study.id, experiment_id)
         row = _measurement_or_404(session, exp, measurement_id)
-        limits = measurement_limits(spec_of(session, study), study.config.get("noise"), exp.initial_state,
-                                    exp.constants, models=models)
+        limits, _ = _limits(session, study, exp, models)
         check_measurement(limits, "", row.output, body.value, body.sigma)
         if body.value == row.value and body.sigma == row.sigma:
             raise InputValidationError("the correction equals the measurement", field="value")
