@@ -54,10 +54,10 @@ def _alive(pid: int) -> bool:
     return stat.rsplit(")", 1)[1].split()[0] not in ("Z", "X")
 
 
-def _serve(tmp_path: Path) -> tuple[subprocess.Popen[bytes], str, Path]:
+def _serve(tmp_path: Path, **extra: str) -> tuple[subprocess.Popen[bytes], str, Path]:
     port = free_port()
     env = {k: v for k, v in os.environ.items() if not k.startswith("IGBT_") or k == "IGBT_CACHE_DIR"}
-    env.update(PYTHONPATH=str(ROOT), IGBT_LOG_LEVEL="WARNING")
+    env.update(PYTHONPATH=str(ROOT), IGBT_LOG_LEVEL="WARNING", **extra)
     log = tmp_path / "serve.stderr"
     proc = subprocess.Popen(
         [sys.executable, "-m", "service.cli", "serve", "--no-auth", "--port", str(port),
@@ -94,8 +94,13 @@ def _run_a_job(url: str) -> None:
         raise AssertionError(f"no estimate of revision {rev}: {est}")
 
 
-def test_kill_9_of_the_server_leaves_no_process_behind(tmp_path: Path) -> None:
-    proc, url, log = _serve(tmp_path)
+# screening on a Dask LocalCluster that the compute child starts: its worker processes too
+CLUSTERS = [pytest.param({}, id="local"), pytest.param({"IGBT_DASK_SCHEDULER": "local"}, id="dask")]
+
+
+@pytest.mark.parametrize("extra", CLUSTERS)
+def test_kill_9_of_the_server_leaves_no_process_behind(tmp_path: Path, extra: dict[str, str]) -> None:
+    proc, url, log = _serve(tmp_path, **extra)
     try:
         _run_a_job(url)
         family = _descendants(proc.pid)
@@ -116,9 +121,12 @@ def test_kill_9_of_the_server_leaves_no_process_behind(tmp_path: Path) -> None:
             proc.wait(10)
 
 
-@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM])
-def test_a_clean_stop_after_a_job_leaks_no_semaphore(tmp_path: Path, signum: int) -> None:
-    proc, url, log = _serve(tmp_path)
+@pytest.mark.parametrize(("signum", "extra"), [
+    pytest.param(signal.SIGINT, {}, id="SIGINT"), pytest.param(signal.SIGTERM, {}, id="SIGTERM"),
+    pytest.param(signal.SIGINT, {"IGBT_DASK_SCHEDULER": "local"}, id="SIGINT-dask"),  # 12 leaked before
+])
+def test_a_clean_stop_after_a_job_leaks_no_semaphore(tmp_path: Path, signum: int, extra: dict[str, str]) -> None:
+    proc, url, log = _serve(tmp_path, **extra)
     try:
         _run_a_job(url)
         family = _descendants(proc.pid)
