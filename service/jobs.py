@@ -8,7 +8,8 @@ runs two jobs of the same kind at once, and a diagnose job is claimable only whi
 re-identification of its study is queued or running (re-identification has priority, and a
 diagnosis always reads the freshest estimate). Claims carry a random token (fencing): a worker
 whose claim was taken away cannot complete the job. Running jobs heartbeat; a claim without
-heartbeat for ``stale_seconds`` is re-queued (or fails after ``max_attempts``).
+heartbeat for ``stale_seconds`` is re-queued (or fails after ``max_attempts``). Claims are fair
+across studies: the study served least recently goes first (then the oldest job).
 
 States: queued → running → done | failed | superseded (a newer queued job covers it).
 """

@@ -11,6 +11,12 @@ ORM rows are turned into core ``Experiment`` and ``Measurement`` objects once, t
 process's resources (its database sessions, the Dask client of ``Settings.dask_scheduler``) are
 its :class:`~service.executor.ComputeContext`, handed to every job.
 
+Each job has a budget: ``Settings.job_timeout_seconds`` of wall time and ``job_memory_limit_mb``
+of the compute process's resident memory (polled while it runs). Past either the compute is
+stopped and the job fails at once (:class:`BudgetExceededError`, its reason in the job's and the
+estimate's ``error``). Clients read a failure as a type and one line
+(:func:`service.compute.public_error`); the log has the whole exception.
+
 Run it in the API process (``Settings.inprocess_worker``) or as its own process
 (``python -m service.worker``, ``run_worker(settings)``); any number of workers may share one
 database.
