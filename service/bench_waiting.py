@@ -3,10 +3,11 @@
 The real service (``service.main.run_server``, uvicorn) is started on loopback in a child process
 from a source tree, with a study holding one stored estimate of ``experiments`` synthetic
 experiments (its trajectories make it large: 200 experiments ≈ 4 MB of JSON). A load process then
-holds ``polls`` idle long-polls (``GET /estimate?min_revision=999999999&wait=30``, re-issued when
-they time out) and ``streams`` dashboard event streams (``GET /dashboard/events``, reconnected
-when they end) open, while this process samples ``GET /healthz`` and ``GET /study`` one at a time
-and reports their latency percentiles.
+holds ``polls`` idle long-polls (``GET /estimate?min_revision=999999999&wait=30``, started spread
+over 10 s as independent clients would be, each re-issued when it times out) and ``streams``
+dashboard event streams (``GET /dashboard/events``, reconnected when they end) open, while this
+process samples ``GET /healthz`` and ``GET /study`` one at a time and reports their latency
+percentiles.
 
 With ``baseline_ref`` the same measurement runs first on that commit, checked out in a temporary
 ``git worktree`` and served from it with the same interpreter: before and after in one sitting.
@@ -17,6 +18,7 @@ from __future__ import annotations
 import asyncio
 import json
 import os
+import random
 import resource
 import socket
 import subprocess
@@ -34,6 +36,7 @@ import numpy as np
 __all__ = ["bench_waiting", "load_main"]
 
 REPO = Path(__file__).resolve().parent.parent
+_STAGGER_SECONDS = 10.0  # the long-polls start spread over this long (then re-issue when they time out)
 
 # the child that serves: a study, a read key, one stored estimate, then uvicorn (the source tree
 # is the child's PYTHONPATH, so it runs whichever commit is checked out there)
@@ -136,7 +139,8 @@ async def _load(url: str, key: str, polls: int, streams: int) -> None:
 
     async with httpx.AsyncClient(base_url=url, headers=headers, limits=limits,
                                  timeout=httpx.Timeout(120.0, connect=60.0)) as client:
-        async def poll() -> None:
+        async def poll(start: float) -> None:
+            await asyncio.sleep(start)  # independent clients: their 30-s cycles are not in step
             while True:
                 try:
                     r = await client.get("/estimate", params={"min_revision": 999999999, "wait": 30})
@@ -159,11 +163,12 @@ async def _load(url: str, key: str, polls: int, streams: int) -> None:
                     counts["errors"] += 1
                     await asyncio.sleep(0.5)
 
-        tasks = [asyncio.create_task(poll()) for _ in range(polls)]
+        rng = random.Random(0)
+        tasks = [asyncio.create_task(poll(rng.uniform(0.0, _STAGGER_SECONDS))) for _ in range(polls)]
         tasks += [asyncio.create_task(stream(i)) for i in range(streams)]
         if streams:
             await started.wait()
-        await asyncio.sleep(3.0)  # the long-polls are in and waiting
+        await asyncio.sleep(_STAGGER_SECONDS + 3.0)  # the long-polls are in and waiting
         print("ready", flush=True)
         await asyncio.get_running_loop().run_in_executor(None, sys.stdin.read)
         for t in tasks:
