@@ -173,6 +173,62 @@ def _last_ok(version: igbt_client.ModelVersion) -> igbt_client.VersionError:
     return ok[-1]
 
 
+def _stream(client: igbt_client.Client, measurements: list[tuple[str, float, str, float]]) -> int:
+    """Post the measurements in time order, one request per (time, experiment), as they would
+    arrive; returns the last data revision."""
+    order = sorted(measurements, key=lambda m: (m[1], m[0], m[2]))
+    revision = 0
+    for (t, exp_id), group in groupby(order, key=lambda m: (m[1], m[0])):
+        ms = [{"t": t, "output": o, "value": v} for _, _, o, v in group]
+        ack = client.measurements.add(exp_id, ms, idempotency_key=f"{exp_id}-{t}")
+        assert ack.accepted == 3 and ack.revision > revision, ack
+        revision = ack.revision
+    return revision
+
+
+def _assert_recommends_the_hidden_effect(d1: igbt_client.Diagnostics) -> Any:
+    """Not adequate; product_inhibition(mu) first, significant, recommended, decisively ahead."""
+    ranked = [(c.effect, c.target, c.delta_bic, c.significant) for c in d1.candidates]
+    assert d1.adequate is False and d1.verdict == "effect_found", (d1.verdict, d1.summary, ranked)
+    best = d1.candidates[0]
+    assert (best.effect, best.target) == ("product_inhibition", "mu"), ranked
+    assert best.significant and best.delta_bic is not None and best.delta_bic < -50, ranked
+    assert best.lr_p_value is not None and best.lr_p_value < 1e-6, best.lr_p_value
+    assert d1.recommendation and "product_inhibition" in d1.recommendation and "mu" in d1.recommendation, \
+        d1.recommendation
+    assert "K_PImu" in best.new_parameters, best.new_parameters
+    runner_up = d1.runner_up
+    assert runner_up is not None and runner_up.margin_bic is not None and runner_up.margin_bic > 10, runner_up
+    return best
+
+
+def _assert_the_error_fell(client: igbt_client.Client, revision: int, revision2: int, est2: igbt_client.Estimate,
+                           n: int) -> None:
+    """Version 2's NRMSE mean, Φ and BIC clearly below version 1's; Φ at the noise level of n points;
+    K_PImu near the plant's K_P."""
+    versions = client.model.versions().data
+    assert [v.version for v in versions] == [1, 2] and versions[1].current, versions
+    e1, e2 = _last_ok(versions[0]), _last_ok(versions[1])
+    assert (e1.revision, e2.revision) == (revision, revision2)
+    figures = (f"v1: Φ {e1.objective} NRMSE mean {e1.nrmse_mean} BIC {e1.bic}; "
+               f"v2: Φ {e2.objective} NRMSE mean {e2.nrmse_mean} BIC {e2.bic}")
+    print(figures)
+    assert None not in (e1.nrmse_mean, e2.nrmse_mean, e1.objective, e2.objective, e1.bic, e2.bic), figures
+    assert e2.nrmse_mean < 0.7 * e1.nrmse_mean, figures  # type: ignore[operator]
+    assert e2.objective < 0.25 * e1.objective, figures  # type: ignore[operator]
+    assert e2.bic < e1.bic - 50, figures  # type: ignore[operator]
+    assert e2.objective < n + 4 * np.sqrt(2 * n), f"v2 does not fit to the noise: {figures}"  # type: ignore[operator]
+
+    k_p = est2.parameters["K_PImu"]
+    print(f"K_PImu = {k_p.value:.3g} CI95 {k_p.ci95} (true {TRUE['K_P']})")
+    assert k_p.ci95 is not None and None not in k_p.ci95, k_p
+    lo, hi = k_p.ci95
+    assert lo <= TRUE["K_P"] <= hi or abs(k_p.value / TRUE["K_P"] - 1) < 0.15, k_p  # type: ignore[operator]
+    assert abs(k_p.value / TRUE["K_P"] - 1) < 0.3, k_p
+    mu_max = est2.parameters["mu_max"].value
+    assert abs(mu_max / TRUE["mu_max"] - 1) < 0.15, est2.parameters
+
+
 def test_a_new_user_brings_their_own_model_and_the_error_falls(tmp_path: Path) -> None:
     started = time.monotonic()
     stages: dict[str, float] = {}
@@ -218,13 +274,7 @@ def test_a_new_user_brings_their_own_model_and_the_error_falls(tmp_path: Path) -
             # 4. the experiments, then the measurements in time order, one post per sample
             for body in EXPERIMENTS:
                 assert client.experiments.create(copy.deepcopy(body)).id == body["id"]
-            order = sorted(measurements, key=lambda m: (m[1], m[0], m[2]))
-            revision = 0
-            for (t, exp_id), group in groupby(order, key=lambda m: (m[1], m[0])):
-                ms = [{"t": t, "output": o, "value": v} for _, _, o, v in group]
-                ack = client.measurements.add(exp_id, ms, idempotency_key=f"{exp_id}-{t}")
-                assert ack.accepted == 3 and ack.revision > revision, ack
-                revision = ack.revision
+            revision = _stream(client, measurements)
             stage("streamed")
 
             # 5. the estimate, then the diagnosis
@@ -234,20 +284,9 @@ def test_a_new_user_brings_their_own_model_and_the_error_falls(tmp_path: Path) -
             d1 = client.diagnostics.wait(600, model_version=1)
             stage("diagnostics v1")
             assert d1.status == "ok" and d1.revision == revision, (d1.status, d1.error)
-            ranked = [(c.effect, c.target, c.delta_bic, c.significant) for c in d1.candidates]
 
             # 6. the hidden effect is ranked first, with its target, and recommended
-            assert d1.adequate is False and d1.verdict == "effect_found", (d1.verdict, d1.summary, ranked)
-            best = d1.candidates[0]
-            assert (best.effect, best.target) == ("product_inhibition", "mu"), ranked
-            assert best.significant and best.delta_bic is not None and best.delta_bic < -50, ranked
-            assert best.lr_p_value is not None and best.lr_p_value < 1e-6, best.lr_p_value
-            assert d1.recommendation and "product_inhibition" in d1.recommendation and "mu" in d1.recommendation, \
-                d1.recommendation
-            assert "K_PImu" in best.new_parameters, best.new_parameters
-            runner_up = d1.runner_up
-            assert runner_up is not None and runner_up.margin_bic is not None and runner_up.margin_bic > 10, runner_up
-
+            best = _assert_recommends_the_hidden_effect(d1)
             change = client.model.add_effect(best.effect, best.target)
             assert change.version == 2 and change.parent_version == 1, change
             assert change.spec["effects"] == ["product_inhibition(mu)"], change.spec["effects"]
@@ -257,28 +296,7 @@ def test_a_new_user_brings_their_own_model_and_the_error_falls(tmp_path: Path) -
             stage("estimate v2")
 
             # 7. the error falls, and the added parameter is found near its true value
-            versions = client.model.versions().data
-            assert [v.version for v in versions] == [1, 2] and versions[1].current, versions
-            e1, e2 = _last_ok(versions[0]), _last_ok(versions[1])
-            assert (e1.revision, e2.revision) == (revision, change.data_revision)
-            figures = (f"v1: Φ {e1.objective} NRMSE mean {e1.nrmse_mean} BIC {e1.bic}; "
-                       f"v2: Φ {e2.objective} NRMSE mean {e2.nrmse_mean} BIC {e2.bic}")
-            print(figures)
-            assert None not in (e1.nrmse_mean, e2.nrmse_mean, e1.objective, e2.objective, e1.bic, e2.bic), figures
-            assert e2.nrmse_mean < 0.7 * e1.nrmse_mean, figures  # type: ignore[operator]
-            assert e2.objective < 0.25 * e1.objective, figures  # type: ignore[operator]
-            assert e2.bic < e1.bic - 50, figures  # type: ignore[operator]
-            n = len(measurements)
-            assert e2.objective < n + 4 * np.sqrt(2 * n), f"v2 does not fit to the noise: {figures}"  # type: ignore[operator]
-
-            k_p = est2.parameters["K_PImu"]
-            print(f"K_PImu = {k_p.value:.3g} CI95 {k_p.ci95} (true {TRUE['K_P']})")
-            assert k_p.ci95 is not None and None not in k_p.ci95, k_p
-            lo, hi = k_p.ci95
-            assert lo <= TRUE["K_P"] <= hi or abs(k_p.value / TRUE["K_P"] - 1) < 0.15, k_p  # type: ignore[operator]
-            assert abs(k_p.value / TRUE["K_P"] - 1) < 0.3, k_p
-            mu_max = est2.parameters["mu_max"].value
-            assert abs(mu_max / TRUE["mu_max"] - 1) < 0.15, est2.parameters
+            _assert_the_error_fell(client, revision, change.data_revision, est2, len(measurements))
     except BaseException:
         print(log.read_text()[-4000:] if log.exists() else "(no server log)")
         raise
