@@ -1,8 +1,8 @@
 """Identifiability analysis of model parameters (structural, via STRIKE-GOLDD's rank test)."""
 
+from igbt_core.identifiability._modes import INPUT_MODES
 from igbt_core.identifiability.assumption import IdentifiabilityAssumption
 from igbt_core.identifiability.structural import (
-    INPUT_MODES,
     PRIME,
     IdentifiabilityResult,
     identifiability_matrix,

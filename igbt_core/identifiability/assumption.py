@@ -17,13 +17,16 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any
-
-import numpy as np
+from typing import TYPE_CHECKING, Any
 
 from igbt_core.errors import ConfigError
-from igbt_core.identifiability.structural import INPUT_MODES, IdentifiabilityResult, structural_identifiability
-from igbt_core.models.symbolic import SymbolicSystem
+from igbt_core.identifiability._modes import INITIAL_CONDITION_MODES, INPUT_MODES
+
+if TYPE_CHECKING:  # sympy and the rank test load only when an analysis runs (CLI start-up)
+    import numpy as np
+
+    from igbt_core.identifiability.structural import IdentifiabilityResult
+    from igbt_core.models.symbolic import SymbolicSystem
 
 __all__ = ["IdentifiabilityAssumption"]
 
@@ -41,7 +44,7 @@ class IdentifiabilityAssumption:
     known_values: tuple[tuple[str, float], ...] = ()
 
     def __post_init__(self) -> None:
-        if isinstance(self.initial_conditions, str) and self.initial_conditions not in ("unknown", "known"):
+        if isinstance(self.initial_conditions, str) and self.initial_conditions not in INITIAL_CONDITION_MODES:
             raise ConfigError('must be "unknown", "known" or a list of state names',
                               field=f"{_FIELD}.initial_conditions")
         if self.inputs not in INPUT_MODES:
@@ -62,13 +65,20 @@ class IdentifiabilityAssumption:
                     raise ConfigError(f"{name!r} is not a state of the model (states: {', '.join(system.state_names)})",
                                       field=f"{_FIELD}.initial_conditions")
         symbols = {*system.state_names, *system.parameter_names, *(s.name for s in system.exogenous)}
-        for name, _ in self.known_values:
+        nonnegative = {s.name for s, flag in zip(system.states, system.nonnegative, strict=True) if flag}
+        for name, value in self.known_values:
             if name not in symbols:
                 raise ConfigError("not a state, parameter, input or constant of the model",
                                   field=f"{_FIELD}.known_values.{name}")
+            if name in nonnegative and value < 0:
+                raise ConfigError("the state is declared non-negative", field=f"{_FIELD}.known_values.{name}")
 
     def analyse(self, system: SymbolicSystem, rng: np.random.Generator | None = None) -> IdentifiabilityResult:
         """The structural rank test under this assumption (seed 0 unless ``rng`` is given)."""
+        import numpy as np
+
+        from igbt_core.identifiability.structural import structural_identifiability
+
         self.check(system)
         known: str | Sequence[str] = (self.initial_conditions if isinstance(self.initial_conditions, str)
                                       else list(self.initial_conditions))

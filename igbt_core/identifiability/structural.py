@@ -27,6 +27,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from igbt_core.identifiability._modes import INPUT_MODES
 from igbt_core.identifiability._modp import PRIME, Int64Array, _Basis, _DegenerateError, rank_mod_p
 from igbt_core.identifiability._program import _compile, _Program, _to_field, _to_fraction
 from igbt_core.identifiability._taylor import _Point, _TaylorSolver
@@ -43,7 +44,6 @@ __all__ = [
 
 _PATIENCE = 2  # stop after this many consecutive orders without a rank increase
 _MAX_REDRAWS = 8  # redraws of the random point when a denominator vanishes there
-INPUT_MODES = ("constant", "time_varying")  # how inputs are analysed (``inputs=``)
 
 
 # --------------------------------------------------------------------------------------------

@@ -145,3 +145,9 @@ def test_with_model_keeps_the_assumption_for_the_symbols_that_remain() -> None:
     spec = fedbatch()
     other = config.with_model(spec)
     assert other.identifiability == config.identifiability and other.m_id == "computed"
+
+
+def test_a_negative_known_value_of_a_non_negative_state_is_refused() -> None:
+    with pytest.raises(ConfigError) as info:
+        StudyConfig.from_json({"model": "fedbatch", "identifiability": {"known_values": {"m_P": -1.0}}})
+    assert info.value.field == "identifiability.known_values.m_P" and "non-negative" in info.value.message
