@@ -151,6 +151,10 @@ class EstimateCache:
         self._entries: OrderedDict[str, _Entry] = OrderedDict()
         self.loads = 0
 
+    def count_load(self) -> None:
+        with self._lock:
+            self.loads += 1
+
     def get(self, study_id: str, key: Hashable) -> _Entry | None:
         with self._lock:
             entry = self._entries.get(study_id)
@@ -221,7 +225,7 @@ def estimate_snapshot(sessions: sessionmaker[Session], cache: EstimateCache, stu
         key = (meta.model_version, meta.revision, meta.pk, meta.created_at)
         entry = cache.get(study_id, key)
         if entry is None:
-            cache.loads += 1
+            cache.count_load()
             part = _part(session, meta.pk, {"revision": meta.revision, "status": meta.status,
                                             "model_version": meta.model_version, "error": meta.error,
                                             "created_at": meta.created_at})
