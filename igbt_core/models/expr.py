@@ -100,6 +100,8 @@ def parse_expression(text: str, symbols: Mapping[str, sp.Symbol], *, field: str 
                               "it uses are substituted", field=field)
     if rational_bits(expr) > LIMITS["max_rational_bits"]:
         raise ExpressionError("expression has a number too large or too finely divided", field=field)
+    if _has_imaginary_unit(expr):  # e.g. sqrt(-x**2 - 1), which sympy writes I*sqrt(x**2 + 1)
+        raise ExpressionError("complex value (a root or log of a negative number)", field=field)
     return expr
 
 
@@ -120,19 +122,45 @@ def tree_size(expr: sp.Basic, cap: int) -> int:
     return sizes[expr]
 
 
-def rational_bits(expr: sp.Basic) -> int:
-    """The largest bit length of a numerator or denominator of an exact number in ``expr``
-    (call only on an expression whose :func:`tree_size` is bounded)."""
-    bits = 0
-    for r in expr.atoms(sp.Rational):
-        bits = max(bits, int(r.p).bit_length(), int(r.q).bit_length())
-    return bits
+def rational_bits(expr: sp.Basic, memo: dict[sp.Basic, int] | None = None) -> int:
+    """The largest bit length of a numerator or denominator of an exact number in ``expr``,
+    computed on the DAG (each distinct subexpression once; ``memo`` carries that across calls)."""
+    memo = {} if memo is None else memo
+    stack: list[tuple[sp.Basic, bool]] = [(expr, False)]
+    while stack:
+        node, done = stack.pop()
+        if node in memo:
+            continue
+        if isinstance(node, sp.Rational):
+            memo[node] = max(int(node.p).bit_length(), int(node.q).bit_length())
+        elif done or not node.args:
+            memo[node] = max((memo[a] for a in node.args), default=0)
+        else:
+            stack.append((node, True))
+            stack.extend((a, False) for a in node.args if a not in memo)
+    return memo[expr]
+
+
+def _has_imaginary_unit(expr: sp.Basic) -> bool:
+    """Does ``I`` occur in ``expr`` (a DAG walk: each distinct subexpression once)?"""
+    seen: set[sp.Basic] = set()
+    stack = [expr]
+    while stack:
+        node = stack.pop()
+        if node is sp.I:
+            return True
+        if node not in seen:
+            seen.add(node)
+            stack.extend(node.args)
+    return False
 
 
 class _Translator:
     def __init__(self, symbols: Mapping[str, sp.Symbol], field: str) -> None:
         self.symbols = symbols
         self.field = field
+        self.bits: dict[sp.Basic, int] = {}  # rational_bits of subexpressions seen (a DAG memo)
+        self.values: dict[sp.Basic, float] = {}  # float values of numbers seen (a DAG memo)
 
     def fail(self, message: str, token: str) -> ExpressionError:
         return ExpressionError(f"{message}: {token!r}", field=self.field, token=token)
@@ -201,7 +229,7 @@ class _Translator:
                 self._check_numeric_power(base, e, node)
             # sympy distributes an exact power over a product's coefficient ((2**256*x)**16):
             # bound the bits that creates before it is computed
-            bits = rational_bits(base) * abs(int(exponent.p)) if isinstance(exponent, sp.Rational) else 0
+            bits = rational_bits(base, self.bits) * abs(int(exponent.p)) if isinstance(exponent, sp.Rational) else 0
             if bits > LIMITS["max_rational_bits"]:
                 raise self.fail("power of a number too large to compute exactly", _token(node))
             # sympy combines nested powers ((x**16)**16 is x**256): bound the combined exponent
@@ -211,7 +239,7 @@ class _Translator:
 
     def _check_numeric_power(self, base: sp.Expr, e: float, node: ast.AST) -> None:
         """``base**e`` for a folded number ``base``: its magnitude estimated as e·log10|base|."""
-        b = _approx(base)
+        b = self._value(base)
         if b == 0:
             if e < 0:
                 raise self.fail("division by a literal zero", "0**negative")
@@ -233,42 +261,92 @@ class _Translator:
             raise self.fail("needs at least two arguments", name)
         if arity is not None and len(args) != arity:
             raise self.fail(f"takes {arity} argument(s)", name)
-        if name == "exp" and args[0].is_number and _approx(args[0]) > LIMITS["max_log10"] * math.log(10):
+        if name == "exp" and args[0].is_number and self._value(args[0]) > LIMITS["max_log10"] * math.log(10):
             raise self.fail(f"number beyond 1e{LIMITS['max_log10']}", _token(node))
-        if name == "log" and args[0].is_number and _approx(args[0]) <= 0:
+        if name == "log" and args[0].is_number and self._value(args[0]) <= 0:
             raise self.fail("complex value (a root or log of a negative number)", _token(node))
         return self._folded(func(*args), node)
 
     def _folded(self, value: sp.Expr, node: ast.AST) -> sp.Expr:
         """``value`` unless it is a number sympy made complex (``sqrt(-1)`` is ``I``, ``(-8)**(1/3)``
         is ``2*(-1)**(1/3)``), undefined, or outside the magnitude limits."""
-        if value.has(sp.I):
-            raise self.fail("complex value (a root or log of a negative number)", _token(node))
-        if not value.is_number:
+        if not value.is_number:  # (I in a symbolic result is caught once, at the end of the parse)
             if isinstance(value, sp.Mul | sp.Add):  # sympy folds the numbers of a product or sum into one
                 numeric = [a for a in value.args if a.is_number]
                 if numeric:
                     self._folded(value.func(*numeric), node)
             return value
-        if value.has(sp.zoo, sp.nan, sp.oo, -sp.oo):
-            raise self.fail("undefined value (division by zero?)", _token(node))
         if isinstance(value, sp.Rational) and rational_bits(value) > LIMITS["max_rational_bits"]:
             raise self.fail("number too large to compute exactly", _token(node))
-        try:
-            re, im = (value.evalf(17)).as_real_imag()
-            v, imag = float(re), float(im)
-        except (TypeError, OverflowError):
-            raise self.fail(f"number beyond 1e{LIMITS['max_log10']}", _token(node)) from None
-        if imag != 0:
-            raise self.fail("complex value (a root or log of a negative number)", _token(node))
+        v = self._value(value)
+        if v != v:
+            raise self.fail("complex or undefined value (a root or log of a negative number, 0/0)", _token(node))
         if not math.isfinite(v) or (v != 0 and abs(math.log10(abs(v))) > LIMITS["max_log10"]):
             raise self.fail(f"number outside 1e-{LIMITS['max_log10']}..1e{LIMITS['max_log10']}", _token(node))
         return value
 
+    def _value(self, value: sp.Expr) -> float:
+        """The float value of a number (nan if complex or undefined), on the DAG with a memo:
+        sympy's ``evalf`` walks the tree, exponential in a chain of numeric rates."""
+        return _float_value(value, self.values)
 
-def _approx(value: sp.Expr) -> float:
-    """The float value of a folded number (already checked by ``_folded``, so finite and real)."""
-    return float(value.evalf(17).as_real_imag()[0])
+
+_FLOAT_FUNCTIONS: dict[type, Callable[[float], float]] = {sp.exp: math.exp, sp.log: math.log, sp.tanh: math.tanh,
+                                                           sp.Abs: abs}
+
+
+def _float_value(expr: sp.Basic, memo: dict[sp.Basic, float]) -> float:
+    """``expr``'s value as a float: inf on overflow, nan if complex or undefined."""
+    stack: list[tuple[sp.Basic, bool]] = [(expr, False)]
+    while stack:
+        node, done = stack.pop()
+        if node in memo:
+            continue
+        if done or not node.args:
+            memo[node] = _float_node(node, [memo[a] for a in node.args])
+        else:
+            stack.append((node, True))
+            stack.extend((a, False) for a in node.args if a not in memo)
+    return memo[expr]
+
+
+def _float_node(node: sp.Basic, args: list[float]) -> float:
+    nan = float("nan")
+    if node is sp.I or node in (sp.zoo, sp.nan):
+        return nan
+    if node in (sp.oo, -sp.oo):
+        return float(node)
+    if isinstance(node, sp.Rational):
+        try:
+            return int(node.p) / int(node.q)
+        except OverflowError:
+            return math.inf if node.p > 0 else -math.inf
+    if isinstance(node, sp.NumberSymbol):
+        return float(node)
+    try:
+        if isinstance(node, sp.Add):
+            return math.fsum(args)
+        if isinstance(node, sp.Mul):
+            return math.prod(args)
+        if isinstance(node, sp.Pow):
+            base, exponent = args
+            if base < 0 and not float(exponent).is_integer():
+                return nan
+            return float(base**exponent) if base != 0 or exponent > 0 else nan
+        if isinstance(node, sp.Min | sp.Max):
+            return (min if isinstance(node, sp.Min) else max)(args)
+        function = _FLOAT_FUNCTIONS.get(type(node))
+        if function is not None:
+            return nan if isinstance(node, sp.log) and args[0] <= 0 else function(args[0])
+    except OverflowError:
+        return math.inf
+    except (ValueError, ZeroDivisionError):
+        return nan
+    try:  # anything else sympy made of numbers: its own evaluation (rare; small)
+        re, im = node.evalf(17).as_real_imag()
+        return float(re) if float(im) == 0 else nan
+    except (TypeError, ValueError, OverflowError):
+        return nan
 
 
 def _token(node: ast.AST) -> str:

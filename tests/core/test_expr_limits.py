@@ -112,3 +112,23 @@ def test_a_chain_of_rates_that_explodes_when_substituted_is_refused_quickly() ->
 
 def test_limits_are_documented_in_the_parser() -> None:
     assert LIMITS["max_log10"] == 300 and LIMITS["max_abs_exponent"] == 16
+
+
+def test_a_chain_of_numeric_rates_is_evaluated_on_the_dag_not_the_tree() -> None:
+    """Numbers sympy does not fold (sums of exps) nested through rates: sympy's evalf walks the tree
+    (2^k nodes at level k; 219 s to refuse level 9 before), the parser's float values use the DAG."""
+    j = fedbatch().to_json()
+    rates = {**j["rates"], "z0": "exp(1) + exp(0.5)"}
+    for k in range(1, 40):
+        rates[f"z{k}"] = f"(z{k - 1} + exp(0.1))*(z{k - 1} + exp(0.2))/1000"
+    j["rates"] = rates
+    t0 = time.thread_time()
+    with pytest.raises(SpecError) as info:
+        ModelSpec.from_json(j).validate()
+    assert info.value.field.startswith("rates.z")
+    assert time.thread_time() - t0 < 5.0
+
+
+def test_a_symbolic_complex_result_is_refused() -> None:
+    with pytest.raises(ExpressionError, match="complex"):
+        parse_expression("sqrt(-4*m_X**2)*kq", SYMS, field="custom.expression")  # sympy: 2*I*Abs(m_X)

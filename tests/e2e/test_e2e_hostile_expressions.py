@@ -26,6 +26,7 @@ BOMBS = [
     "kq*((((((((m_X*2)**16)**16)**16)**16)**16)**16)**16)",
     "kq*(((((((((m_X + 1/3)**16)**16)**16)**16)**16)**16)**16))",
     "(-8)**(1/3)*kq*m_X",
+    "sqrt(-1)*kq*m_X",
 ]
 
 
@@ -90,3 +91,68 @@ def test_expression_bomb_is_refused_fast_and_healthz_stays_responsive(served: tu
             assert statistics.median(health.latencies) < 0.2, (text, statistics.median(health.latencies))
         after = (c.get("/model/versions", headers=auth).json(), c.get("/study", headers=auth).json()["revision"])
     assert after == before
+
+
+CONFIG = {"model": "fedbatch", "n_sim": 40, "n_best": 5, "n_ref": 1, "max_nfev": 20, "seed": 3}
+
+
+def _estimate(c: httpx.Client, revision: int) -> dict[str, Any]:
+    est: dict[str, Any] = c.get("/estimate", params={"min_revision": revision, "wait": 60}).json()
+    deadline = time.monotonic() + 600
+    while (est.get("revision") != revision or est.get("status") == "pending") and time.monotonic() < deadline:
+        est = c.get("/estimate", params={"min_revision": revision, "wait": 60}).json()
+    assert est.get("revision") == revision, est
+    return est
+
+
+def test_documented_functions_are_fitted_and_a_model_that_cannot_be_fitted_is_failed_not_ok(tmp_path: Path) -> None:
+    """Issue 14, item 3 over HTTP: a ``tanh`` term answers 201 and its re-identification is ``ok``
+    (before: every job failed, "unsupported term"); ``kq*exp(1000*m_S)`` answers 201 but its estimate
+    is ``failed`` with no objective and no NRMSE, in ``/estimate`` and in ``/model/versions`` (before:
+    ``ok`` with ``objective: null`` and ``nrmse_total: 0.0``)."""
+    from igbt_core.study.casestudy import experiments, load_data
+
+    database_url = f"sqlite:///{tmp_path}/igbt.db"
+    settings = Settings(database_url=database_url)
+    study = create_study(settings, "functions", CONFIG)
+    auth = {"Authorization": f"Bearer {create_key(settings, study, 'write')}"}
+    env = service_env(database_url, IGBT_COMPUTE_ISOLATION="thread", IGBT_WORKER_POLL_SECONDS="0.1",
+                      IGBT_LONG_POLL_MAX_SECONDS="60")
+    server = Server(env, tmp_path / "server.log").start()
+    try:
+        with httpx.Client(base_url=server.url, headers=auth, timeout=120.0) as c:
+            data = load_data()
+            for exp in experiments():
+                if exp.role == "fit":
+                    body = exp.to_json()
+                    body.pop("t_out")
+                    assert c.post("/experiments", json=body).status_code == 201
+                    ms = [{"t": float(data[exp.id]["t"][i]), "output": o, "value": float(data[exp.id][o][i])}
+                          for i in range(4) for o in ("c_S", "c_X", "c_P")]
+                    r = c.post(f"/experiments/{exp.id}/measurements", json={"measurements": ms})
+                    assert r.status_code == 202, r.text
+            tanh = {"custom": {"target": "m_X", "expression": "-k_t*tanh(m_X)",
+                               "parameters": {"k_t": {"lower": 1e-6, "upper": 0.1, "nominal": 1e-6}}}}
+            r = c.post("/model/effects", json=tanh)
+            assert r.status_code == 201, r.text
+            est = _estimate(c, r.json()["data_revision"])
+            assert est["status"] == "ok", est.get("error")
+            assert est["objective"] is not None and est["m_id"]["parameters"][-1] == "k_t"
+
+            # exp(1000*m_S), not the probe's exp(1000*m_X): that one is "algebraically dependent" on the
+            # tanh(m_X) added above (exp(2*m_X)) for the rank test; tests/core/test_fit_failure_status.py has it
+            bad = {"custom": {"target": "m_X", "expression": "kq*exp(1000*m_S)",
+                              "parameters": {"kq": {"lower": 1e-6, "upper": 1.0}}}}
+            r = c.post("/model/effects", json=bad)
+            assert r.status_code == 201, r.text
+            version, revision = r.json()["version"], r.json()["data_revision"]
+            est = _estimate(c, revision)
+            assert est["status"] == "failed", est
+            assert est.get("objective") is None and est.get("nrmse_total") is None
+            assert "finite objective" in str(est.get("error")), est.get("error")
+            row = next(v for v in c.get("/model/versions").json()["data"] if v["version"] == version)
+            assert row["errors"], row
+            for e in row["errors"]:
+                assert e["status"] == "failed" and e["nrmse_total"] is None and e["objective"] is None, e
+    finally:
+        server.stop()
