@@ -34,7 +34,7 @@ from igbt_core.discovery.ranking import Ranking, Skipped, rank
 from igbt_core.discovery.refit import Fit, RefitBudget, precompile, refit, serial_numba, start_box, typical_states
 from igbt_core.errors import ConfigError
 from igbt_core.estimation.problem import Problem
-from igbt_core.identifiability import structural_identifiability
+from igbt_core.identifiability import IdentifiabilityAssumption
 from igbt_core.models.spec import ModelSpec
 from igbt_core.simulate.experiment import Experiment
 from igbt_core.simulate.initial_states import extend_experiments
@@ -259,7 +259,7 @@ def fit_and_report(
     problem = Problem(spec, extend_experiments(spec, experiments), measurements, noise)
     estimate = InitialEstimate("given")
     if x_log10 is None:
-        m_id = structural_identifiability(spec.to_symbolic(), rng=np.random.default_rng(0)).m_id
+        m_id, _ = IdentifiabilityAssumption().m_id(spec.to_symbolic())
         with serial_numba():
             fit = identify(problem, preset("M5", n_sim=n_sim, n_ref=n_ref), rng, m_id=m_id)
         x_log10 = fit.x

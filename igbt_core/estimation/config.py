@@ -132,8 +132,7 @@ class StudyConfig:
 
     def computed_m_id(self) -> tuple[np.ndarray, str]:
         """M_id computed from the model under the study's assumption, with the assumption text."""
-        result = self.identifiability.analyse(self.model.to_symbolic())
-        return result.m_id.astype(np.int8), result.assumption
+        return self.identifiability.m_id(self.model.to_symbolic())
 
 
 def _model(raw: Any) -> ModelSpec:

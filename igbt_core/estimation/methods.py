@@ -140,9 +140,9 @@ def identify(
     cfg = preset(method) if isinstance(method, str) else method
     t0 = time.perf_counter()
     if cfg.tightening == "ig" and m_id is None:
-        from igbt_core.identifiability import structural_identifiability
+        from igbt_core.identifiability import IdentifiabilityAssumption
 
-        m_id = structural_identifiability(problem.model.to_symbolic(), rng=np.random.default_rng(0)).m_id
+        m_id, _ = IdentifiabilityAssumption().m_id(problem.model.to_symbolic())
     start_counter = problem.counter.copy()
     lo, hi = problem.log10_bounds()
     box: TightenedBox | None = None

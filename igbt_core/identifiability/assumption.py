@@ -90,6 +90,20 @@ class IdentifiabilityAssumption:
             rng=np.random.default_rng(0) if rng is None else rng,
         )
 
+    def m_id(self, system: SymbolicSystem) -> tuple[np.ndarray, str]:
+        """M_id (outputs × parameters, int8) and its assumption text. A model the rank test cannot
+        analyse (a term such as ``sqrt``, ``abs``, ``min``, ``max``) gets the conservative matrix
+        of zeros — no output tightens any parameter, so IG tightening keeps the prior bounds — and
+        a text that says why, instead of failing every job."""
+        import numpy as np
+
+        try:
+            result = self.analyse(system)
+        except ValueError as exc:
+            zeros = np.zeros((len(system.output_names), len(system.parameter_names)), dtype=np.int8)
+            return zeros, f"not analysed ({exc}); M_id = 0: no output tightens any parameter (prior bounds kept)"
+        return result.m_id.astype(np.int8), result.assumption
+
     def to_json(self) -> dict[str, Any]:
         ics = self.initial_conditions
         return {

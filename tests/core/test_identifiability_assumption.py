@@ -17,6 +17,7 @@ from igbt_core.errors import ConfigError
 from igbt_core.estimation.config import StudyConfig
 from igbt_core.estimation.noise import NoiseModel
 from igbt_core.identifiability import IdentifiabilityAssumption, structural_identifiability
+from igbt_core.models import ModelSpec
 from igbt_core.models.builtin import fedbatch
 from igbt_core.models.symbolic import SymbolicSystem
 
@@ -151,3 +152,17 @@ def test_a_negative_known_value_of_a_non_negative_state_is_refused() -> None:
     with pytest.raises(ConfigError) as info:
         StudyConfig.from_json({"model": "fedbatch", "identifiability": {"known_values": {"m_P": -1.0}}})
     assert info.value.field == "identifiability.known_values.m_P" and "non-negative" in info.value.message
+
+
+@pytest.mark.parametrize("term", ["sqrt(c_S)", "abs(c_S - 1)", "min(c_S, 50)", "max(c_S, 0.5)"])
+def test_a_model_the_rank_test_cannot_analyse_gets_the_conservative_m_id(term: str) -> None:
+    """Such a model simulates and has sensitivities (tests/core/test_functions_simulate.py); its jobs must
+    run, with no output tightening any parameter, and the text must say why."""
+    data = fedbatch().to_json()
+    data["rates"] = {**data["rates"], "r_X": f"mu_maxX*{term}/(c_S + K_SX)*K_PX/(c_P + K_PX)"}
+    spec = ModelSpec.from_json(data)
+    with pytest.raises(ValueError, match="unsupported term"):
+        structural_identifiability(spec.to_symbolic())
+    m_id, text = StudyConfig(model=spec, noise=NoiseModel.case_study()).computed_m_id()
+    assert m_id.shape == (3, 8) and m_id.dtype == np.int8 and not m_id.any()
+    assert text.startswith("not analysed (unsupported term") and "prior bounds kept" in text
