@@ -81,6 +81,19 @@ def make_settings(database_url: str, **overrides: Any) -> Settings:
     return Settings(**(base | overrides))
 
 
+def real_compute_settings(database_url: str) -> Settings:
+    """Settings for tests that run the real estimator in the in-process worker's compute child."""
+    return make_settings(database_url, inprocess_worker=True, compute_isolation="process", long_poll_max_seconds=120.0,
+                         job_stale_seconds=120.0, job_heartbeat_seconds=1.0)
+
+
+def experiment_body(exp: Any) -> dict[str, Any]:
+    """``POST /experiments`` body of a core ``Experiment`` (its output grid is the service's own)."""
+    d = exp.to_json()
+    d.pop("t_out")
+    return dict(d)
+
+
 EXPERIMENT = {
     "id": "AV1", "role": "fit", "initial_state": {"c_S": 27.0, "c_X": 3.0, "c_P": 0.0, "V": 1.0},
     "inputs": {"u_S": [[18.0, 48.0, 0.001]]}, "constants": {"c_S_in": 200.0}, "t_end": 48.0,

@@ -3,34 +3,25 @@
 
 from __future__ import annotations
 
-from typing import Any
-
 from fastapi.testclient import TestClient
-from service_helpers import make_env, make_settings
+from service_helpers import experiment_body, make_env, real_compute_settings
 
 from igbt_core.study.casestudy import experiments, load_data
 
 CONFIG = {"model": "fedbatch", "n_sim": 40, "n_best": 5, "n_ref": 1, "max_nfev": 20, "seed": 1}
 
 
-def _exp_json(exp: Any) -> dict[str, Any]:
-    d = exp.to_json()
-    d.pop("t_out")
-    return d
-
-
 def test_real_reidentification_in_process(tmp_path) -> None:  # type: ignore[no-untyped-def]
     from service import create_key, create_study
 
-    settings = make_settings(f"sqlite:///{tmp_path}/c.db", inprocess_worker=True, compute_isolation="process",
-                             long_poll_max_seconds=120.0, job_stale_seconds=120.0, job_heartbeat_seconds=1.0)
+    settings = real_compute_settings(f"sqlite:///{tmp_path}/c.db")
     env = make_env(settings)
     study = create_study(settings, "C", CONFIG)
     h = {"Authorization": f"Bearer {create_key(settings, study, 'write')}"}
     data = load_data()
     with TestClient(env.app) as client:
         for exp in experiments():
-            assert client.post("/experiments", json=_exp_json(exp), headers=h).status_code == 201
+            assert client.post("/experiments", json=experiment_body(exp), headers=h).status_code == 201
         pending = client.get("/estimate", headers=h).json()
         assert pending["status"] in ("pending", "insufficient_data")
         for name in ("AV1", "AV2"):

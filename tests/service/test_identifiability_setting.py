@@ -8,7 +8,7 @@ from typing import Any
 import numpy as np
 import pytest
 from fastapi.testclient import TestClient
-from service_helpers import make_env, make_settings
+from service_helpers import experiment_body, make_env, make_settings, real_compute_settings
 
 from igbt_core.identifiability import structural_identifiability
 from igbt_core.models.builtin import fedbatch
@@ -19,17 +19,10 @@ CONFIG = {"model": "fedbatch", "n_sim": 40, "n_best": 5, "n_ref": 1, "max_nfev":
           "identifiability": SETTING}
 
 
-def _exp_json(exp: Any) -> dict[str, Any]:
-    d = exp.to_json()
-    d.pop("t_out")
-    return d
-
-
 def test_the_estimate_uses_and_states_the_studys_assumption(tmp_path) -> None:  # type: ignore[no-untyped-def]
     from service import create_key, create_study
 
-    settings = make_settings(f"sqlite:///{tmp_path}/c.db", inprocess_worker=True, compute_isolation="process",
-                             long_poll_max_seconds=120.0, job_stale_seconds=120.0, job_heartbeat_seconds=1.0)
+    settings = real_compute_settings(f"sqlite:///{tmp_path}/c.db")
     env = make_env(settings)
     study = create_study(settings, "I", CONFIG)
     h = {"Authorization": f"Bearer {create_key(settings, study, 'write')}"}
@@ -44,7 +37,7 @@ def test_the_estimate_uses_and_states_the_studys_assumption(tmp_path) -> None:  
                                              "known_values": {"m_P": 0.0}}
         exp = experiments()[0]
         name = exp.to_json()["id"]
-        assert client.post("/experiments", json=_exp_json(exp), headers=h).status_code == 201
+        assert client.post("/experiments", json=experiment_body(exp), headers=h).status_code == 201
         ms = [{"t": float(t), "output": o, "value": float(data[name][o][i])}
               for i, t in enumerate(data[name]["t"][:5]) for o in ("c_S", "c_X", "c_P")]
         rev = client.post(f"/experiments/{name}/measurements", json={"measurements": ms}, headers=h).json()
