@@ -44,9 +44,15 @@ T = TypeVar("T")
 
 
 class ChangeFeed:
-    """Per-study change counters with asyncio waiters, notified from any thread."""
+    """Per-study change counters with asyncio waiters, notified from any thread.
 
-    def __init__(self) -> None:
+    ``fallback_interval``: while nothing forwards other processes' changes (no :class:`PgListener`
+    or :class:`SqliteWatcher` runs, e.g. an app served without its lifespan), a wait lasts at most
+    this long and waiters re-read the store after it; ``None`` (the app's lifespan sets it once a
+    listener or watcher runs): a wait lasts until a change, its timeout or ``until``."""
+
+    def __init__(self, fallback_interval: float | None = None) -> None:
+        self.fallback_interval = fallback_interval
         self._lock = threading.Lock()
         self._versions: dict[str, int] = {}
         self._waiters: dict[str, set[tuple[asyncio.AbstractEventLoop, asyncio.Event]]] = {}
@@ -80,6 +86,8 @@ class ChangeFeed:
         (e.g. :attr:`DisconnectWatch.gone`) is set; returns the version now. Call :meth:`version`
         *before* reading the store, pass it as ``since``: a change committed in between is then
         never missed."""
+        if self.fallback_interval is not None:
+            timeout = min(timeout, self.fallback_interval)
         loop = asyncio.get_running_loop()
         event = asyncio.Event()
         key = (loop, event)

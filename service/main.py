@@ -69,6 +69,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         # SQLite: a change made by another process (a separate `igbt worker`) reaches the waiters through this
         watcher = (SqliteWatcher(engine, read_sessions, app.state.changes, settings.long_poll_interval_seconds).start()
                    if is_sqlite(engine) and engine.url.database not in (None, "", ":memory:") else None)
+        if listener is not None or watcher is not None:  # other processes' changes are forwarded: no re-reads
+            app.state.changes.fallback_interval = None
         if settings.inprocess_worker:
             # two lanes when diagnosis has its own: a long diagnosis (or design) never delays re-identification
             lanes: list[tuple[str, ...] | None] = (
@@ -91,6 +93,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                 listener.stop()
             if watcher is not None:
                 watcher.stop()
+            app.state.changes.fallback_interval = settings.long_poll_interval_seconds
             for w in app.state.workers:
                 w.stop()
             app.state.workers, app.state.worker = [], None
@@ -108,7 +111,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.state.metrics = metrics
     app.state.worker = None
     app.state.workers = []
-    app.state.changes = ChangeFeed()
+    # until the lifespan starts a listener (PostgreSQL) or watcher (SQLite), waiters re-read at this interval
+    app.state.changes = ChangeFeed(fallback_interval=settings.long_poll_interval_seconds)
     app.state.flights = SingleFlight()  # waiters woken by one change read the store once
     app.state.estimate_cache = EstimateCache()  # serialised estimates, one per study
     # what the app owns (no module-level registries): the predictor's compute process, the group

@@ -193,7 +193,7 @@ async def events(request: Request, principal: ReadAuth, settings: SettingsDep) -
                 if client.gone.is_set():
                     return
                 version = changes.version(study_id)
-                if version != since:
+                if version != since or changes.fallback_interval is not None:  # changed, or no one forwards changes
                     since = version
                     state = await flights.run(("dashboard-state", study_id, version), study_state, request, study_id)
                     if state != last:
