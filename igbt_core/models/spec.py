@@ -296,7 +296,7 @@ class ModelSpec:
             parameters=tuple(_parameter(p, i) for i, p in enumerate(_list(data, "parameters"))),
             inputs=tuple(_list(data, "inputs")),
             constants=_map(data, "constants"),
-            rates=_map(data, "rates"),
+            rates=_dependency_order(_map(data, "rates")),
             derivatives=_map(data, "derivatives"),
             outputs=_map(data, "outputs"),
             effects=tuple(_list(data, "effects")),
@@ -338,6 +338,27 @@ def _finite(v: object) -> bool:
 
 # ---------------------------------------------------------------------------------- from_json
 #: the fields of a spec object, of a state object and of a parameter object (``to_json`` writes them)
+_IDENTIFIER = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")
+
+
+def _dependency_order(rates: dict[str, str]) -> dict[str, str]:
+    """The rates in an order where each uses only earlier ones, as close to the given order as
+    possible (unchanged when it already is one). JSON objects are unordered, and some stores do
+    reorder keys (PostgreSQL's JSONB sorts them by length), so the order in a file cannot be
+    relied on. A cycle keeps its given order; parsing then names the rate that uses a later one."""
+    uses = {name: {t for t in _IDENTIFIER.findall(text) if t in rates and t != name} for name, text in rates.items()}
+    ordered: list[str] = []
+    pending = list(rates)
+    while pending:
+        ready = next((n for n in pending if uses[n] <= set(ordered)), None)
+        if ready is None:  # a cycle: keep the rest as given
+            ordered += pending
+            break
+        ordered.append(ready)
+        pending.remove(ready)
+    return {name: rates[name] for name in ordered}
+
+
 FIELDS = ("name", "description", "states", "inputs", "constants", "parameters", "rates", "derivatives", "outputs",
           "effects")
 STATE_FIELDS = ("name", "unit", "nonnegative", "description")
