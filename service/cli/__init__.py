@@ -28,6 +28,7 @@ from service.cli._common import (
 from service.cli.analysis import DIAGNOSE, IDENTIFIABILITY
 from service.cli.bench import COMMAND as BENCH
 from service.cli.model import COMMAND as MODEL
+from service.cli.petab import COMMAND as PETAB
 from service.cli.server import ADMIN, DEMO, REPLAY, SERVE, WORKER
 from service.cli.study import CASESTUDY, FIT, REPRODUCE
 
@@ -60,6 +61,7 @@ COMMANDS: tuple[Command, ...] = (
     Command("design", design_cli.add_parser, _run_design),
     Command("loop", loop_cli.add_parser, loop_cli.run),
     MODEL,
+    PETAB,
 )
 
 
