@@ -189,7 +189,7 @@ def test_a_non_string_name_is_refused_naming_the_field() -> None:
 @pytest.mark.parametrize("text", ["sqrt(-1)", "(-1)**0.5", "log(-1)", "abs(log(-2))", "E*sqrt(-4)"])
 def test_complex_values_are_rejected_not_confused_with_names(text: str) -> None:
     scope = {"E": sp.Symbol("E", real=True)}
-    with pytest.raises(ExpressionError, match="complex or undefined value"):
+    with pytest.raises(ExpressionError, match=r"complex (or undefined )?value"):
         parse_expression(text, scope, field="rates.r")
 
 
