@@ -28,6 +28,8 @@ from typing import Any
 import httpx
 import numpy as np
 
+from .subprocesses import stop_process
+
 __all__ = ["bench_scale", "bench_service"]
 
 
@@ -110,11 +112,7 @@ class _Server:
     tmp: Path
 
     def stop(self) -> None:
-        self.proc.terminate()
-        try:
-            self.proc.wait(timeout=20)
-        except subprocess.TimeoutExpired:
-            self.proc.kill()
+        stop_process(self.proc, 20.0)
         self.log.close()
 
 

@@ -33,6 +33,8 @@ from typing import Any
 import httpx
 import numpy as np
 
+from service.subprocesses import stop_process
+
 __all__ = ["bench_waiting", "load_main"]
 
 REPO = Path(__file__).resolve().parent.parent
@@ -119,12 +121,7 @@ def _server(tree: Path, experiments: int) -> Iterator[tuple[str, str, int]]:
                 time.sleep(0.2)
             yield url, info["key"], int(info["estimate_bytes"])
         finally:
-            proc.terminate()
-            try:
-                proc.wait(20)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait()
+            stop_process(proc, 20.0)
 
 
 # ---------------------------------------------------------------------------------------- the load

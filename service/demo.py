@@ -19,6 +19,7 @@ from typing import Any
 import httpx
 
 from .ready import wait_ready
+from .subprocesses import stop_process
 
 __all__ = ["run_demo", "measurement_groups"]
 
@@ -163,10 +164,5 @@ def run_demo(
     except KeyboardInterrupt:
         return 0
     finally:
-        if proc.poll() is None:
-            proc.terminate()
-            try:
-                proc.wait(timeout=15)
-            except subprocess.TimeoutExpired:
-                proc.kill()
+        stop_process(proc)
         log_file.close()

@@ -23,6 +23,7 @@ import pytest
 from fastapi import FastAPI
 
 from service import Settings, create_app, create_key, create_study
+from service.subprocesses import stop_process
 
 ROOT = Path(__file__).resolve().parents[2]
 SMALL_CONFIG: dict[str, Any] = {"model": "fedbatch", "n_sim": 100, "n_ref": 2, "seed": 0}
@@ -142,12 +143,7 @@ def live_server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[LiveServer
             time.sleep(0.1)
         yield server
     finally:
-        proc.terminate()
-        try:
-            proc.wait(15)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait(5)
+        stop_process(proc)
 
 
 # ------------------------------------------------------------------------------------ TCP proxy

@@ -17,6 +17,8 @@ import httpx
 import pytest
 from sqlalchemy import create_engine, text
 
+from service.subprocesses import stop_process
+
 ROOT = Path(__file__).resolve().parents[2]
 PG_URL = os.environ.get("IGBT_TEST_POSTGRES_URL", "postgresql+psycopg://postgres@127.0.0.1:5432/test")
 
@@ -46,13 +48,8 @@ class Proc:
         self.p.wait(10)
 
     def stop(self) -> None:
-        if self.p is not None and self.p.poll() is None:
-            self.p.terminate()
-            try:
-                self.p.wait(15)
-            except subprocess.TimeoutExpired:
-                self.p.kill()
-                self.p.wait(5)
+        if self.p is not None:
+            stop_process(self.p)
 
 
 class Server(Proc):

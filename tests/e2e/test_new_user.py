@@ -33,6 +33,7 @@ from e2e_helpers import ROOT, free_port, service_env
 
 from igbt_core.models import ModelSpec
 from igbt_core.simulate import Experiment, simulate
+from service.subprocesses import stop_process
 
 IGBT = str(Path(sys.executable).with_name("igbt"))  # the console script of the installed package
 
@@ -159,12 +160,7 @@ def _igbt_serve(database_url: str, env: dict[str, str], log: Path) -> Iterator[s
             time.sleep(0.2)
         yield url
     finally:
-        proc.terminate()
-        try:
-            proc.wait(20)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait(5)
+        stop_process(proc, 20.0)
 
 
 def _last_ok(version: igbt_client.ModelVersion) -> igbt_client.VersionError:
