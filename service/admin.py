@@ -5,21 +5,22 @@ from __future__ import annotations
 
 import logging
 from collections.abc import Mapping
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from pydantic import ValidationError
 from sqlalchemy import Engine
 from sqlalchemy.orm import Session, sessionmaker
 
 from igbt_core.errors import IgbtError
-from igbt_core.estimation.config import StudyConfig
 
 from . import store
-from .compute import build_config, default_config, stored_config
 from .db import make_engine, make_sessionmaker, run_migrations, write_session
 from .errors import AlreadyExistsError, InputValidationError, NotFoundError, field_path, from_core_error
 from .models import ApiKey, utcnow
 from .settings import Settings
+
+if TYPE_CHECKING:  # the model code (sympy) loads only where a study is made: create-key stays light
+    from igbt_core.estimation.config import StudyConfig
 
 __all__ = ["create_key", "create_study", "ensure_study", "resolve_config", "revoke_key", "revoke_key_in"]
 
@@ -29,6 +30,9 @@ log = logging.getLogger("igbt.service")
 def resolve_config(settings: Settings, config: StudyConfig | Mapping[str, Any] | None) -> StudyConfig:
     """A ``StudyConfig`` from ``None`` (the default), a ``StudyConfig``, or a mapping in the
     service's study-config format (``schemas.StudyConfigIn``). Raises ``InputValidationError``."""
+    from igbt_core.estimation.config import StudyConfig
+
+    from .compute import build_config, default_config
     if config is None:
         return default_config()
     if isinstance(config, StudyConfig):
@@ -45,6 +49,8 @@ def resolve_config(settings: Settings, config: StudyConfig | Mapping[str, Any] |
 
 def _insert_study(session: Session, name: str, config: StudyConfig) -> str:
     """The study row (its config without the model) and model version 1 (the model)."""
+    from .compute import stored_config
+
     if store.get_study_by_name(session, name) is not None:
         raise AlreadyExistsError(f"a study named {name!r} exists", field="name")
     spec = config.model
