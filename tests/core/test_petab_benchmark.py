@@ -94,3 +94,18 @@ def test_cli_parameters_file_moves_the_llh(tmp_path: Path, capsys: pytest.Captur
     assert main(["petab", "llh", str(_yaml("Boehm_JProteomeRes2014")), "--parameters", str(f), "--json"]) == 2
     err = json.loads(capsys.readouterr().out)["error"]
     assert err["field"] == "parameters.not_a_parameter"
+
+
+@pytest.mark.slow
+def test_multistart_fit_of_boehm_reaches_the_published_optimum() -> None:
+    from igbt_core.petab.fit import multistart
+
+    problem = import_problem(_yaml("Boehm_JProteomeRes2014"))
+    result = multistart(problem, 10, np.random.default_rng(0))
+    # −llh within 1e-3 of the published optimum (the nominal values), from starts in the prior box
+    assert abs(result.best.nllh - (-REFERENCE_LLH["Boehm_JProteomeRes2014"])) < 1e-3, result.best.nllh
+    assert np.all(result.best.theta >= problem.lower) and np.all(result.best.theta <= problem.upper)
+    starts = np.array([r.start for r in result.runs])
+    assert np.all(starts >= problem.lower) and np.all(starts <= problem.upper)
+    assert len({tuple(s) for s in starts}) == 10
+    assert result.seconds > 0
