@@ -265,7 +265,7 @@ class ImportedProblem:
 
         obs = problem.observable_df
         model = self.sbml
-        known = set(model.entities) | set(model.states) | set(model.assignments)
+        known = set(model.entities) | set(model.states) | set(model.assignments) | {TIME}
         self._output_index: dict[sp.Symbol, int] = {}
         self._output_exprs: list[sp.Expr] = []
         self._obs_formula: dict[str, sp.Expr] = {}

@@ -68,6 +68,12 @@ def _run(args: argparse.Namespace) -> int:
         raise CliError("repeat", "must be at least 1")
     if not Path(args.problem).is_file():
         raise CliError("problem", "no such file")
+    try:
+        import libsbml  # noqa: F401
+        import petab.v1  # noqa: F401
+        import sbmlmath  # noqa: F401
+    except ImportError as exc:
+        raise CliError("", f"the PEtab import needs the 'petab' extra (pip install 'igbt[petab]'): {exc}") from None
     from igbt_core.petab import import_problem
 
     t0 = time.perf_counter()

@@ -108,3 +108,13 @@ def test_steady_state_measurements_are_refused(tmp_path: Path) -> None:
     meas.to_csv(d / "_measurements.tsv", sep="\t", index=False)
     with pytest.raises(PetabImportError, match="steady-state"):
         import_problem(d / "_0001.yaml")
+
+
+def test_time_in_an_observable_formula_is_the_measurement_time(tmp_path: Path) -> None:
+    d = _copy("0001", tmp_path)
+    obs = pd.read_csv(d / "_observables.tsv", sep="\t")
+    obs["observableFormula"] = "time * 2"
+    obs.to_csv(d / "_observables.tsv", sep="\t", index=False)
+    meas = pd.read_csv(d / "_measurements.tsv", sep="\t")
+    result = import_problem(d / "_0001.yaml").likelihood()
+    np.testing.assert_allclose(result.simulation, 2 * meas["time"].to_numpy(dtype=float), rtol=1e-9, atol=1e-9)
