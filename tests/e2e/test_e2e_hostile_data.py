@@ -5,6 +5,7 @@ plausible point can be excluded (audit row listed) and the next estimate ignores
 
 from __future__ import annotations
 
+import contextlib
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -45,18 +46,25 @@ class Api:
                              self.get(f"/experiments/{e['id']}/inputs")) for e in exps}}
 
 
-@pytest.fixture
-def api(database_url: str, tmp_path: Path) -> Iterator[Api]:
+@contextlib.contextmanager
+def _served_api(database_url: str, log: Path, name: str, config: Any, **env: str) -> Iterator[Api]:
+    """``igbt``'s server on loopback serving a new study; an :class:`Api` with its write and read keys."""
     settings = Settings(database_url=database_url, inprocess_worker=False)
-    study = create_study(settings, "hostile", None)
-    write, read = create_key(settings, study, "write"), create_key(settings, study, "read")
-    server = Server(service_env(database_url, IGBT_INPROCESS_WORKER="false"), tmp_path / "server.log").start()
+    study = create_study(settings, name, config)
+    write, read = create_key(settings, study, "write", "lab"), create_key(settings, study, "read")
+    server = Server(service_env(database_url, **env), log).start()
     a = Api(server.url, write, read)
     try:
         yield a
     finally:
         a.c.close()
         server.stop()
+
+
+@pytest.fixture
+def api(database_url: str, tmp_path: Path) -> Iterator[Api]:
+    with _served_api(database_url, tmp_path / "server.log", "hostile", None, IGBT_INPROCESS_WORKER="false") as a:
+        yield a
 
 
 def _assert_422(resp: httpx.Response, field: str) -> None:
@@ -145,18 +153,9 @@ CONFIG = {"model": "fedbatch", "n_sim": 40, "n_best": 5, "n_ref": 1, "max_nfev":
 @pytest.fixture
 def fitting_api(database_url: str, tmp_path: Path) -> Iterator[Api]:
     """The server with its in-process worker (estimates are computed)."""
-    settings = Settings(database_url=database_url, inprocess_worker=False)
-    study = create_study(settings, "exclusion", CONFIG)
-    write, read = create_key(settings, study, "write", "lab"), create_key(settings, study, "read")
-    env = service_env(database_url, IGBT_COMPUTE_ISOLATION="thread", IGBT_WORKER_POLL_SECONDS="0.1",
-                      IGBT_LONG_POLL_MAX_SECONDS="120")
-    server = Server(env, tmp_path / "server.log").start()
-    a = Api(server.url, write, read)
-    try:
+    with _served_api(database_url, tmp_path / "server.log", "exclusion", CONFIG, IGBT_COMPUTE_ISOLATION="thread",
+                     IGBT_WORKER_POLL_SECONDS="0.1", IGBT_LONG_POLL_MAX_SECONDS="120") as a:
         yield a
-    finally:
-        a.c.close()
-        server.stop()
 
 
 def _estimate(api: Api, revision: int) -> Any:

@@ -3,8 +3,11 @@
 
 from __future__ import annotations
 
+import contextlib
 import os
 import socket
+import threading
+import time
 import uuid
 import warnings
 from collections.abc import Iterator
@@ -79,6 +82,25 @@ def make_settings(database_url: str, **overrides: Any) -> Settings:
                                 compute_isolation="thread", job_heartbeat_seconds=0.2, job_stale_seconds=2.0,
                                 worker_poll_seconds=0.05, job_retry_backoff_seconds=0.0, long_poll_max_seconds=5.0)
     return Settings(**(base | overrides))
+
+
+@contextlib.contextmanager
+def uvicorn_in_thread(app: FastAPI, **config: Any) -> Iterator[int]:
+    """``app`` served by a real uvicorn on loopback in a daemon thread; yields its port."""
+    import uvicorn
+
+    server = uvicorn.Server(uvicorn.Config(app, **({"host": "127.0.0.1", "port": 0} | config)))
+    thread = threading.Thread(target=server.run, daemon=True)
+    thread.start()
+    deadline = time.monotonic() + 30
+    while not server.started:
+        assert time.monotonic() < deadline and thread.is_alive(), "uvicorn did not start"
+        time.sleep(0.02)
+    try:
+        yield int(server.servers[0].sockets[0].getsockname()[1])
+    finally:
+        server.should_exit = True
+        thread.join(30)
 
 
 def real_compute_settings(database_url: str) -> Settings:

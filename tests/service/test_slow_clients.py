@@ -7,7 +7,6 @@ from __future__ import annotations
 import contextlib
 import json
 import socket
-import threading
 import time
 from collections.abc import Iterator
 from concurrent.futures import ThreadPoolExecutor
@@ -15,8 +14,7 @@ from pathlib import Path
 
 import httpx
 import pytest
-import uvicorn
-from service_helpers import EXPERIMENT, make_settings
+from service_helpers import EXPERIMENT, make_settings, uvicorn_in_thread
 
 from service import create_app, create_key, create_study
 from service.main import server_options
@@ -31,18 +29,10 @@ def served(tmp_path: Path) -> Iterator[tuple[int, str]]:
     study = create_study(settings, "slow", None)
     key = create_key(settings, study, "write")
     app = create_app(settings)
-    server = uvicorn.Server(uvicorn.Config(app, **server_options(settings)))
-    thread = threading.Thread(target=server.run, daemon=True)
-    thread.start()
-    deadline = time.monotonic() + 30
-    while not server.started:
-        assert time.monotonic() < deadline and thread.is_alive(), "uvicorn did not start"
-        time.sleep(0.02)
     try:
-        yield server.servers[0].sockets[0].getsockname()[1], key
+        with uvicorn_in_thread(app, **server_options(settings)) as port:
+            yield port, key
     finally:
-        server.should_exit = True
-        thread.join(30)
         app.state.engine.dispose()
 
 

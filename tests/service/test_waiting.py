@@ -17,8 +17,7 @@ from typing import Any
 
 import httpx
 import pytest
-import uvicorn
-from service_helpers import make_settings
+from service_helpers import make_settings, uvicorn_in_thread
 from sqlalchemy import event
 
 from service import create_app, create_key, create_study, store
@@ -84,22 +83,13 @@ def _served(database_url: str, n_experiments: int = 2) -> Iterator[tuple[str, di
     headers = {"Authorization": f"Bearer {create_key(settings, study, 'read')}"}
     _store_estimate(database_url, study, 0, _body(n_experiments))
     app = create_app(settings)
-    server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=0, log_config=None, lifespan="on"))
-    thread = threading.Thread(target=server.run, daemon=True)
-    thread.start()
-    deadline = time.monotonic() + 30
-    while not server.started:
-        assert time.monotonic() < deadline and thread.is_alive(), "uvicorn did not start"
-        time.sleep(0.02)
-    port = server.servers[0].sockets[0].getsockname()[1]
-    listener = app.state.pg_listener
-    if listener is not None:
-        assert listener.ready.wait(10), "LISTEN connection not up"
     try:
-        yield f"http://127.0.0.1:{port}", headers, app, study
+        with uvicorn_in_thread(app, log_config=None, lifespan="on") as port:
+            listener = app.state.pg_listener
+            if listener is not None:
+                assert listener.ready.wait(10), "LISTEN connection not up"
+            yield f"http://127.0.0.1:{port}", headers, app, study
     finally:
-        server.should_exit = True
-        thread.join(30)
         app.state.engine.dispose()
 
 
