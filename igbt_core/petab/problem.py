@@ -283,8 +283,9 @@ class ImportedProblem:
             if tr not in ("lin", "log", "log10"):
                 raise PetabImportError(f"observableTransformation {tr!r} is not imported", field=where)
             self._transform[str(oid)] = tr
-            h = sp.sympify(sympify_petab(row["observableFormula"]))
-            noise = sp.sympify(sympify_petab(row["noiseFormula"]))
+            # PEtab's own grammar (ANTLR) parses the formulas into sympy: no eval of the text
+            h = _petab_expr(sympify_petab(row["observableFormula"]), f"{where}.observableFormula")
+            noise = _petab_expr(sympify_petab(row["noiseFormula"]), f"{where}.noiseFormula")
             noise = noise.xreplace({sp.Symbol(str(oid), real=True): h})
             for formula in (h, noise):
                 for s in formula.free_symbols:
@@ -425,3 +426,10 @@ def _sbml_file(yaml_path: Path) -> Path:
 def import_problem(yaml_path: str | Path) -> ImportedProblem:
     """Read and compile a PEtab v1 problem, or raise :class:`PetabImportError` naming the element."""
     return ImportedProblem(yaml_path)
+
+
+def _petab_expr(value: object, where: str) -> sp.Expr:
+    """The sympy expression PEtab's parser returned (a boolean or other object is refused)."""
+    if not isinstance(value, sp.Expr):
+        raise PetabImportError(f"is not a numeric expression ({type(value).__name__})", field=where)
+    return value

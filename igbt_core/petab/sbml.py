@@ -61,7 +61,7 @@ def _math(obj: object, where: str) -> sp.Expr:
     if expr.atoms(sp.Function) - {f for f in expr.atoms(sp.Function) if _supported_function(f)}:
         bad = sorted(str(type(f).__name__) for f in expr.atoms(sp.Function) if not _supported_function(f))
         raise PetabImportError(f"uses {', '.join(bad)}, which igbt's simulator does not support", field=where)
-    return sp.sympify(expr)
+    return expr  # already sympy (sbmlmath builds it from the MathML tree; no text is parsed)
 
 
 _FUNCTIONS = (sp.exp, sp.log, sp.tanh, sp.Abs, sp.Min, sp.Max, sp.sinh, sp.cosh, sp.sin, sp.cos)
