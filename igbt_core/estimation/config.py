@@ -119,16 +119,10 @@ class StudyConfig:
         the original model (``table3`` or a matrix) does not carry over, so it is ``computed``
         (under the same identifiability assumption; known values of symbols the new model lacks
         are dropped)."""
-        return replace(self, model=model, m_id="computed", identifiability=self._assumption_for(model))
-
-    def _assumption_for(self, model: ModelSpec) -> IdentifiabilityAssumption:
-        system = model.to_symbolic()
-        symbols = {*system.state_names, *system.parameter_names, *(s.name for s in system.exogenous)}
-        known = tuple((k, v) for k, v in self.identifiability.known_values if k in symbols)
-        ics = self.identifiability.initial_conditions
-        if not isinstance(ics, str):
-            ics = tuple(s for s in ics if s in system.state_names)
-        return replace(self.identifiability, initial_conditions=ics, known_values=known)
+        assumption = self.identifiability
+        if not assumption.is_default:  # the default names no symbols
+            assumption = assumption.restricted_to(model.to_symbolic())
+        return replace(self, model=model, m_id="computed", identifiability=assumption)
 
     def computed_m_id(self) -> tuple[np.ndarray, str]:
         """M_id computed from the model under the study's assumption, with the assumption text."""

@@ -57,6 +57,15 @@ class IdentifiabilityAssumption:
     def is_default(self) -> bool:
         return self == IdentifiabilityAssumption()
 
+    def restricted_to(self, system: SymbolicSystem) -> IdentifiabilityAssumption:
+        """The same assumption for another model: names it lacks are dropped (e.g. after an edit)."""
+        symbols = _symbols(system)
+        ics = self.initial_conditions
+        if not isinstance(ics, str):
+            ics = tuple(s for s in ics if s in system.state_names)
+        known = tuple((k, v) for k, v in self.known_values if k in symbols)
+        return IdentifiabilityAssumption(ics, self.inputs, known)
+
     def check(self, system: SymbolicSystem) -> None:
         """Refuse names that are not the model's (a :class:`ConfigError` naming the field)."""
         if not isinstance(self.initial_conditions, str):
@@ -64,7 +73,7 @@ class IdentifiabilityAssumption:
                 if name not in system.state_names:
                     raise ConfigError(f"{name!r} is not a state of the model (states: {', '.join(system.state_names)})",
                                       field=f"{_FIELD}.initial_conditions")
-        symbols = {*system.state_names, *system.parameter_names, *(s.name for s in system.exogenous)}
+        symbols = _symbols(system)
         nonnegative = {s.name for s, flag in zip(system.states, system.nonnegative, strict=True) if flag}
         for name, value in self.known_values:
             if name not in symbols:
@@ -127,6 +136,11 @@ class IdentifiabilityAssumption:
             inputs=_text(data.get("inputs", "constant"), "inputs"),
             known_values=_known_values(data.get("known_values", {})),
         )
+
+
+def _symbols(system: SymbolicSystem) -> set[str]:
+    """Every name a known value may fix: states, parameters, inputs and constants."""
+    return {*system.state_names, *system.parameter_names, *(s.name for s in system.exogenous)}
 
 
 def _text(value: Any, key: str) -> str:
