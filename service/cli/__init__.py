@@ -27,6 +27,7 @@ from service.cli._common import (
 )
 from service.cli.analysis import DIAGNOSE, IDENTIFIABILITY
 from service.cli.bench import COMMAND as BENCH
+from service.cli.examples import COMMAND as EXAMPLES
 from service.cli.model import COMMAND as MODEL
 from service.cli.petab import COMMAND as PETAB
 from service.cli.server import ADMIN, DEMO, REPLAY, SERVE, WORKER
@@ -62,6 +63,7 @@ COMMANDS: tuple[Command, ...] = (
     Command("loop", loop_cli.add_parser, loop_cli.run),
     MODEL,
     PETAB,
+    EXAMPLES,
 )
 
 
