@@ -22,6 +22,7 @@ import numpy as np
 
 from igbt_core.errors import ConfigError, SpecError
 from igbt_core.estimation.config import StudyConfig
+from igbt_core.estimation.groups import PerGroup
 from igbt_core.estimation.noise import NoiseModel
 from igbt_core.identifiability.assumption import IdentifiabilityAssumption
 from igbt_core.models import ModelSpec, get_builtin
@@ -65,6 +66,8 @@ def build_config(data: Mapping[str, Any], *, max_spec_bytes: int, max_screening_
         raise ConfigError(f"screening budget above the limit {max_screening_budget}", field="n_sim")
     if req.n_best > req.n_sim:
         raise ConfigError("must not exceed n_sim", field="n_best")
+    per_group = PerGroup.from_json(req.per_group)
+    spec = per_group.expand(spec)  # per-group parameters: the expanded model (StudyConfig keeps it)
     if isinstance(req.m_id, list):
         n_out, n_par = len(spec.output_names), len(spec.parameter_names)
         if len(req.m_id) != n_out or any(len(row) != n_par for row in req.m_id):
@@ -73,7 +76,7 @@ def build_config(data: Mapping[str, Any], *, max_spec_bytes: int, max_screening_
     m_id: str | list[list[int]] = req.m_id if isinstance(req.m_id, str) else [list(r) for r in req.m_id]
     assumption = IdentifiabilityAssumption.from_json(req.identifiability.model_dump() if req.identifiability else None)
     return StudyConfig(model=spec, noise=noise, n_sim=req.n_sim, n_best=req.n_best, n_ref=req.n_ref, m_id=m_id,
-                       seed=req.seed, identifiability=assumption, **extra)
+                       seed=req.seed, identifiability=assumption, per_group=per_group, **extra)
 
 
 def _config_model(model: str | dict[str, Any], bounds: Mapping[str, list[float]] | None,

@@ -104,6 +104,7 @@ class Experiment(Base):
     description: Mapped[str] = mapped_column(Text, default="")
     created_at: Mapped[datetime] = mapped_column(Timestamp, default=utcnow)
     updated_at: Mapped[datetime] = mapped_column(Timestamp, default=utcnow)
+    group_label: Mapped[str | None] = mapped_column(String(32), nullable=True)  # per-group parameters' group
 
 
 class ExperimentInputs(Base):

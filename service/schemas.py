@@ -40,6 +40,8 @@ ExperimentId = Annotated[str, StringConstraints(pattern=r"^[A-Za-z0-9][A-Za-z0-9
 Piece = Annotated[list[FiniteFloat], Field(min_length=3, max_length=3, description="[t_start, t_end, value]")]
 Inputs = Annotated[dict[Name, Annotated[list[Piece], Field(max_length=500)]], Field(max_length=10)]
 Role = Literal["fit", "validate"]
+#: an experiment's group (a strain, a replicate series) for per-group parameters (``per_group``)
+GroupLabel = Annotated[str, StringConstraints(pattern=r"^[A-Za-z][A-Za-z0-9_]{0,19}$")]
 
 
 class _In(BaseModel):
@@ -84,6 +86,8 @@ class ExperimentCreate(_In):
 
     id: ExperimentId
     role: Role = "fit"
+    group: GroupLabel | None = Field(None, description="the experiment's group (e.g. its strain) for the "
+                                                       "study's per-group parameters (per_group)")
     initial_state: Annotated[dict[Name, FiniteFloat], Field(max_length=50)]
     inputs: Inputs = Field(default_factory=dict)
     constants: Annotated[dict[Name, FiniteFloat], Field(max_length=50)] = Field(default_factory=dict)
@@ -103,6 +107,7 @@ class ExperimentUpdate(_In):
 
     id: ExperimentId | None = None
     role: Role = "fit"
+    group: GroupLabel | None = Field(None, description="the experiment's group for per-group parameters")
     initial_state: Annotated[dict[Name, FiniteFloat], Field(max_length=50)]
     inputs: Inputs = Field(default_factory=dict)
     constants: Annotated[dict[Name, FiniteFloat], Field(max_length=50)] = Field(default_factory=dict)
@@ -130,6 +135,7 @@ class ExperimentPublic(_Out):
 
     id: str
     role: str
+    group: str | None = Field(None, description="the experiment's group for per-group parameters (per_group)")
     initial_state: dict[str, float]
     inputs: dict[str, list[list[float]]]
     constants: dict[str, float]
@@ -572,6 +578,10 @@ class StudyConfigIn(_In):
         None, description="assumptions of the computed M_id (default: unknown initial conditions, "
                           "inputs constant between switches; see docs/models.md)")
     seed: Annotated[int, Field(ge=0, le=2**63 - 1)] = 0
+    per_group: Annotated[dict[Name, Annotated[list[GroupLabel], Field(min_length=1, max_length=50)]],
+                         Field(max_length=60)] | None = Field(
+        None, description="parameters estimated once per group of experiments, e.g. {\"mu_max\": [\"s1\", \"s2\"]} "
+                          "(estimated as mu_max__s1, mu_max__s2); every other parameter is shared (docs/models.md)")
 
 
 class StudyPublic(BaseModel):

@@ -100,6 +100,23 @@ def validate_experiment(spec_json: Mapping[str, Any], data: Mapping[str, Any], *
     return exp
 
 
+def validate_group(stored_config: Mapping[str, Any], data: Mapping[str, Any]) -> None:
+    """Refuse an experiment the study's per-group parameters cannot place (``igbt_core.estimation.
+    groups``): no ``group`` or one not listed in ``per_group`` (422 naming ``group``), or a group
+    indicator given as a constant (naming ``constants.<name>``)."""
+    from igbt_core.estimation.groups import INDICATOR_PREFIX, PerGroup
+
+    per_group = PerGroup.from_json(stored_config.get("per_group"))
+    fault = per_group.group_fault(data.get("group"))
+    if fault is not None:
+        raise InputValidationError(fault, field="group")
+    if per_group:
+        for name in data.get("constants", {}):
+            if name.startswith(INDICATOR_PREFIX):
+                raise InputValidationError("group indicators are set from the experiment's group, not given",
+                                           field=f"constants.{name}")
+
+
 def _state_of(system: SymbolicSystem, key: str) -> tuple[str | None, str | None]:
     """``(state, volume)`` behind an initial-state key or output: a state is itself (no volume);
     an output ``m/V`` is ``(m, V)``, an output ``m`` is ``(m, None)``; anything else ``(None, None)``."""

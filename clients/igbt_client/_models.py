@@ -39,6 +39,7 @@ class Experiment(BaseResponse):
 
     id: str
     role: str = "fit"
+    group: str | None = None  # the experiment's group for the study's per-group parameters
     initial_state: dict[str, float] = Field(default_factory=dict)
     inputs: Inputs = Field(default_factory=dict)
     constants: dict[str, float] = Field(default_factory=dict)

@@ -7,22 +7,26 @@ versions) stores the settings only and passes the model back in ``from_json(data
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, replace
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from igbt_core.errors import ConfigError, SpecError
+from igbt_core.estimation.groups import PerGroup
 from igbt_core.estimation.noise import NoiseModel
 from igbt_core.identifiability.assumption import IdentifiabilityAssumption
 from igbt_core.models.builtin import fedbatch, get_builtin
 from igbt_core.models.spec import ModelSpec
 
+if TYPE_CHECKING:  # the integrator (numba) loads only where experiments are simulated
+    from igbt_core.simulate.experiment import Experiment
+
 __all__ = ["ConfigError", "StudyConfig"]
 
 _INTS = ("n_sim", "n_best", "n_ref", "seed", "max_nfev", "explore_every")
-_FIELDS = {"model", "noise", "m_id", "bounds", "identifiability", *_INTS}
+_FIELDS = {"model", "noise", "m_id", "bounds", "identifiability", "per_group", *_INTS}
 
 
 @dataclass(frozen=True)
@@ -30,6 +34,10 @@ class StudyConfig:
     """How a study is identified: model, noise model, budgets and the M_id source.
 
     Invalid values raise :class:`~igbt_core.errors.ConfigError` naming the ``field``.
+
+    ``per_group``: parameters estimated once per group of experiments (``groups.PerGroup``); then
+    ``model`` is the expanded model (``mu_max__s1`` …, built here from the model given) and the
+    experiments go through :meth:`assign_groups` before they are simulated.
     """
 
     model: ModelSpec
@@ -45,8 +53,11 @@ class StudyConfig:
     explore_every: int = 4
     # the assumptions of the computed M_id (initial conditions, inputs, known values)
     identifiability: IdentifiabilityAssumption = IdentifiabilityAssumption()
+    per_group: PerGroup = PerGroup()
 
     def __post_init__(self) -> None:
+        if self.per_group:  # the one place the model is expanded (unchanged if it is already)
+            object.__setattr__(self, "model", self.per_group.expand(self.model))
         ranges = {"n_sim": (10, 20_000), "n_best": (1, self.n_sim), "n_ref": (1, 50), "max_nfev": (5, 2000),
                   "explore_every": (1, 1000)}
         for name, (lo, hi) in ranges.items():
@@ -84,7 +95,7 @@ class StudyConfig:
             "max_nfev": self.max_nfev,
             "explore_every": self.explore_every,
             "identifiability": self.identifiability.to_json(),
-        }
+        } | ({"per_group": self.per_group.to_json()} if self.per_group else {})
 
     @classmethod
     def from_json(cls, data: Mapping[str, Any], *, model: ModelSpec | None = None) -> StudyConfig:
@@ -107,7 +118,8 @@ class StudyConfig:
             if k in kwargs and (not isinstance(kwargs[k], int) or isinstance(kwargs[k], bool)):
                 raise ConfigError("must be an integer", field=k)
         assumption = IdentifiabilityAssumption.from_json(data.get("identifiability"))
-        return cls(model=spec, noise=noise, identifiability=assumption, **kwargs)
+        per_group = PerGroup.from_json(data.get("per_group"))
+        return cls(model=spec, noise=noise, identifiability=assumption, per_group=per_group, **kwargs)
 
     @classmethod
     def default(cls) -> StudyConfig:
@@ -125,8 +137,16 @@ class StudyConfig:
         return replace(self, model=model, m_id="computed", identifiability=assumption)
 
     def computed_m_id(self) -> tuple[np.ndarray, str]:
-        """M_id computed from the model under the study's assumption, with the assumption text."""
+        """M_id computed from the model under the study's assumption, with the assumption text
+        (per-group parameters: the group indicators are known constants, ``PerGroup.m_id``)."""
+        if self.per_group:
+            return self.per_group.m_id(self.model.to_symbolic(), self.identifiability)
         return self.identifiability.m_id(self.model.to_symbolic())
+
+    def assign_groups(self, experiments: Sequence[Experiment]) -> tuple[Experiment, ...]:
+        """The experiments with their group indicators set (unchanged without ``per_group``);
+        an experiment the setting cannot place is a ``ConfigError`` naming its ``group``."""
+        return self.per_group.assign(experiments)
 
 
 def _model(raw: Any) -> ModelSpec:

@@ -208,16 +208,21 @@ def update_screening(
     return state.cache.rank(problem), int(new_sims)
 
 
-def tighten_box(state: OnlineState, ranking: Ranking, config: StudyConfig) -> TightenedBox:
-    """Stage 2: identifiability-guided tightening (eq 10) around each output's ``n_best`` elites."""
+def tighten_box(state: OnlineState, ranking: Ranking, config: StudyConfig,
+                fit_experiments: Sequence[Experiment] = ()) -> TightenedBox:
+    """Stage 2: identifiability-guided tightening (eq 10) around each output's ``n_best`` elites.
+    With per-group parameters, a group without data in ``fit_experiments`` tightens nothing."""
     spec = config.model
     assert state.cache is not None and state.m_id is not None
+    m_id = state.m_id
+    if config.per_group:
+        m_id = config.per_group.observed_m_id(m_id, spec.parameter_names, fit_experiments)
     return tighten(
         state.cache.samples,
         ranking,
         mode="ig",
         n_best=min(config.n_best, max(int(ranking.feasible.sum()), 1)),
-        m_id=state.m_id,
+        m_id=m_id,
         prior_lower=np.array(spec.lower_bounds),
         prior_upper=np.array(spec.upper_bounds),
         output_names=spec.output_names,
@@ -351,7 +356,8 @@ def reidentify(
     t_start = time.perf_counter()
     timings: dict[str, float] = {}
     spec = config.model
-    experiments = extend_experiments(spec, experiments)  # initial values of states added by effects
+    # initial values of states added by effects; the group indicators of per-group parameters
+    experiments = config.assign_groups(extend_experiments(spec, experiments))
     compiled = compile_model(spec)
     compiled.prefetch_sensitivities()
     state, rebuilt = _usable_state(state, compiled.key)
@@ -371,7 +377,7 @@ def reidentify(
     ranking, new_sims = update_screening(state, compiled, problem, experiments, config, distributed=distributed)
     timings["screening_s"] = time.perf_counter() - t0
     t0 = time.perf_counter()
-    box = tighten_box(state, ranking, config)
+    box = tighten_box(state, ranking, config, problem.fit_experiments)
     timings["tightening_s"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     fit = refine(config, state, problem, choose_starts(config, state, box, ranking, rng), new_sims)
@@ -446,7 +452,7 @@ def predict(
     cov = None if covariance_log10 is None else np.asarray(covariance_log10, dtype=float)
     if cov is not None and cov.shape != (x.size, x.size):
         raise PredictionInputError(f"must be {x.size}×{x.size} (parameters × parameters)", field="covariance_log10")
-    experiment = extend_experiments(spec, [experiment])[0]
+    experiment = config.assign_groups(extend_experiments(spec, [experiment]))[0]
     if t_grid is None:
         return bands(compiled, x, cov, [experiment], spec.constants)[experiment.id]
     exp = experiment.with_t_out(list(t_grid))

@@ -23,13 +23,16 @@ from igbt_core.models.expr import language_name_fault, parse_expression
 from igbt_core.models.symbolic import SymbolicSystem
 
 __all__ = [
-    "NAME_PATTERN", "SCALES", "SPEC_LIMITS", "TIME", "ModelSpec", "Parameter", "SpecError", "State", "name_fault",
+    "GROUP_PATTERN", "NAME_PATTERN", "SCALES", "SPEC_LIMITS", "TIME", "ModelSpec", "Parameter", "SpecError", "State",
+    "name_fault",
 ]
 
 SPEC_LIMITS = {"max_states": 30, "max_parameters": 60, "max_rates": 60, "max_inputs": 10, "max_json_bytes": 200_000}
 #: what every name of a model (state, parameter, input, constant, rate, output) must match
 NAME_PATTERN = r"^[A-Za-z][A-Za-z0-9_]{0,39}$"
 _NAME = re.compile(NAME_PATTERN)
+#: what a group label must match (an experiment's ``group``: a strain, a replicate series)
+GROUP_PATTERN = r"^[A-Za-z][A-Za-z0-9_]{0,19}$"
 #: the parameter scales the estimation supports (sampling and optimisation in log10 of the value)
 SCALES = ("log10",)
 #: the name of the time variable (the models are autonomous: expressions cannot use it)

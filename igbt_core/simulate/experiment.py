@@ -11,6 +11,7 @@ import numpy as np
 import sympy as sp
 
 from igbt_core.errors import ExperimentError
+from igbt_core.models.spec import GROUP_PATTERN
 from igbt_core.models.symbolic import SymbolicSystem
 
 __all__ = ["Experiment", "ExperimentError", "segments", "initial_state_vector"]
@@ -27,7 +28,8 @@ class Experiment:
     ``state/volume`` (concentrations) together with the volume state. ``inputs`` map an input
     name to ``[[t_start, t_end, value], …]`` (the input is 0 outside these intervals).
     ``constants`` override the model's defaults (e.g. ``c_S_in``). ``t_out`` are the times at
-    which outputs are reported (sorted, within ``[t0, t_end]``).
+    which outputs are reported (sorted, within ``[t0, t_end]``). ``group``: the experiment's group
+    label (e.g. its strain) for parameters estimated per group (``igbt_core.estimation.groups``).
     """
 
     id: str
@@ -38,10 +40,13 @@ class Experiment:
     constants: Mapping[str, float] = field(default_factory=dict)
     role: str = "fit"
     t0: float = 0.0
+    group: str | None = None
 
     def __post_init__(self) -> None:
         if not isinstance(self.id, str) or not self.id:
             raise ExperimentError("must be a non-empty string", field="id")
+        if self.group is not None and not _is_group_label(self.group):
+            raise ExperimentError(f"a group label must match {GROUP_PATTERN}", field="group")
         if self.role not in ("fit", "validate"):
             raise ExperimentError("must be 'fit' or 'validate'", field="role")
         if not (math.isfinite(self.t_end) and math.isfinite(self.t0) and self.t_end > self.t0):
@@ -75,6 +80,7 @@ class Experiment:
         return replace(self, t_out=tuple(sorted(float(t) for t in t_out)))
 
     def to_json(self) -> dict[str, Any]:
+        group = {} if self.group is None else {"group": self.group}
         return {
             "id": self.id,
             "role": self.role,
@@ -84,7 +90,13 @@ class Experiment:
             "t0": self.t0,
             "t_end": self.t_end,
             "t_out": list(self.t_out),
-        }
+        } | group
+
+
+def _is_group_label(label: object) -> bool:
+    """Whether ``label`` matches :data:`GROUP_PATTERN` (a letter, then up to 19 letters, digits, ``_``)."""
+    return (isinstance(label, str) and 1 <= len(label) <= 20 and label.isascii() and label[0].isalpha()
+            and all(c.isalnum() or c == "_" for c in label))
 
 
 def initial_state_vector(system: SymbolicSystem, experiment: Experiment) -> np.ndarray:

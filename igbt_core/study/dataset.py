@@ -44,7 +44,8 @@ def experiment_from_body(body: dict[str, Any], where: str = "experiments[0]") ->
     """An ``Experiment`` from a ``POST /experiments`` body; errors name the field."""
     if not isinstance(body, dict):
         raise ExperimentError("must be an object", field=where)
-    allowed = {"id", "role", "initial_state", "inputs", "constants", "t_end", "t_out", "t0", "description"}
+    allowed = {"id", "role", "initial_state", "inputs", "constants", "t_end", "t_out", "t0", "description",
+               "group"}
     extra = set(body) - allowed
     if extra:
         raise ExperimentError("unknown field", field=f"{where}.{sorted(extra)[0]}")
@@ -54,6 +55,7 @@ def experiment_from_body(body: dict[str, Any], where: str = "experiments[0]") ->
     try:
         return Experiment(
             id=str(body["id"]),
+            group=body.get("group"),
             role=body.get("role", "fit"),
             initial_state={k: float(v) for k, v in body["initial_state"].items()},
             inputs={k: [list(map(float, p)) for p in v] for k, v in body.get("inputs", {}).items()},

@@ -20,7 +20,7 @@ from ..schemas import (
     InputsUpdate,
     InputsVersionPublic,
 )
-from ..validation import check_past_unchanged, validate_experiment
+from ..validation import check_past_unchanged, validate_experiment, validate_group
 from ._common import experiment_or_404, experiment_public, experiments_public, spec_of, wake_worker
 
 router = APIRouter(prefix="/experiments", tags=["experiments"], responses=error_responses(422))
@@ -47,10 +47,11 @@ def create_experiment(body: ExperimentCreate, principal: WriteAuth, writer: Writ
             raise InputValidationError(f"a study holds at most {settings.max_experiments_per_study} experiments",
                                    field="id")
         validate_experiment(spec_of(session, study), data, models=models)
+        validate_group(study.config, data)
         revision = store.bump_revision(session, study)
         exp = Experiment(study_id=study.id, exp_id=body.id, role=body.role, initial_state=data["initial_state"],
                          inputs=data["inputs"], constants=data["constants"], t0=body.t0, t_end=body.t_end,
-                         t_out=data["t_out"], description=body.description)
+                         t_out=data["t_out"], description=body.description, group_label=body.group)
         store.add_experiment(session, exp, revision)
         jobs.enqueue(session, study.id, revision)
         out = experiment_public(session, exp)
@@ -89,8 +90,10 @@ def replace_experiment(experiment_id: str, body: ExperimentUpdate, principal: Wr
                     raise ImmutablePastError(f"{name} cannot change once the experiment has measurements", field=name)
             check_past_unchanged(exp.inputs, data["inputs"], t_latest, exp.t0)
         validate_experiment(spec_of(session, study), data, models=models)
+        validate_group(study.config, data)
         revision = store.bump_revision(session, study)
         inputs_changed = data["inputs"] != exp.inputs
+        exp.group_label = data["group"]
         for name in ("role", "initial_state", "inputs", "constants", "t0", "t_end", "t_out", "description"):
             setattr(exp, name, data[name])
         exp.updated_at = utcnow()

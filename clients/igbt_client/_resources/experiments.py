@@ -48,11 +48,11 @@ class Experiments(SyncResource):
                role: str | None = None, initial_state: Mapping[str, float] | None = None,
                inputs: Inputs | None = None, constants: Mapping[str, float] | None = None, t0: float | None = None,
                t_end: float | None = None, t_out: Sequence[float] | None = None,
-               description: str | None = None) -> Experiment:
+               description: str | None = None, group: str | None = None) -> Experiment:
         """``POST /experiments`` (a body mapping, keyword fields, or both; fields win).
         Raises :class:`ConflictError` (``type="already_exists"``) if the id exists."""
         body = _body(experiment, id=id, role=role, initial_state=initial_state, inputs=inputs, constants=constants,
-                     t0=t0, t_end=t_end, t_out=t_out, description=description)
+                     t0=t0, t_end=t_end, t_out=t_out, description=description, group=group)
         try:
             response = self._client.request("POST", "/experiments", json=body)
         except ConflictError as exc:
@@ -107,9 +107,9 @@ class AsyncExperiments(AsyncResource):
                      role: str | None = None, initial_state: Mapping[str, float] | None = None,
                      inputs: Inputs | None = None, constants: Mapping[str, float] | None = None,
                      t0: float | None = None, t_end: float | None = None, t_out: Sequence[float] | None = None,
-                     description: str | None = None) -> Experiment:
+                     description: str | None = None, group: str | None = None) -> Experiment:
         body = _body(experiment, id=id, role=role, initial_state=initial_state, inputs=inputs, constants=constants,
-                     t0=t0, t_end=t_end, t_out=t_out, description=description)
+                     t0=t0, t_end=t_end, t_out=t_out, description=description, group=group)
         try:
             response = await self._client.request("POST", "/experiments", json=body)
         except ConflictError as exc:
