@@ -89,6 +89,10 @@ def _state() -> dict[str, Any]:
             "nonnegative": {"type": "boolean", "default": True, "description": "true: a negative value is "
                             "unphysical (a mass, a volume); a simulation in which the state falls below zero "
                             "(beyond 1e-6) fails, and screening counts that parameter sample as infeasible"},
+            "intensive": {"type": "boolean", "default": False, "description": "true: the state is in "
+                          "concentration form (g/L, a DO %), which a sample withdrawal leaves unchanged; false: "
+                          "extensive (a mass), which a withdrawal of v from the volume V scales by 1 − v/V. "
+                          "Matters only in a model with a 'volume'; the volume state itself cannot be intensive"},
             "description": {"type": "string", "default": "", "description": "what the state is"},
         },
         ["name"],
@@ -138,6 +142,10 @@ def model_json_schema() -> dict[str, Any]:
         "properties": {
             "name": {"type": "string", "minLength": 1, "description": "the model's name (any non-empty text)"},
             "description": {"type": "string", "default": "", "description": "what the model describes"},
+            "volume": {**_name("the volume state"), "description": "the name of the volume state (e.g. 'V'). "
+                       "Needed for sample withdrawals (an experiment's 'withdrawals': [[t, volume], …]): at t the "
+                       "volume state falls by the volume withdrawn and every other state that is not 'intensive' "
+                       "(a mass) by the same fraction, so concentrations are unchanged. Omit it for none"},
             "states": {"type": "array", "minItems": 1, "maxItems": SPEC_LIMITS["max_states"], "items": _state(),
                        "description": "the state variables, in order (the order of initial states and kernels)"},
             "inputs": {"type": "array", "maxItems": SPEC_LIMITS["max_inputs"], "default": [],

@@ -74,6 +74,7 @@ class State:
     unit: str = ""
     nonnegative: bool = True
     description: str = ""
+    intensive: bool = False  # a concentration-form state (g/L, DO %): a sample withdrawal leaves it unchanged
 
 
 @dataclass(frozen=True)
@@ -95,6 +96,7 @@ class ModelSpec:
     rates: Mapping[str, str] = field(default_factory=dict)
     description: str = ""
     effects: tuple[str, ...] = ()  # provenance: effects applied to the base model
+    volume: str | None = None  # the volume state: sample withdrawals reduce it and the extensive states
 
     def __post_init__(self) -> None:
         self._validate_names()
@@ -156,6 +158,11 @@ class ModelSpec:
         for c, v in self.constants.items():
             if not _finite(v):
                 raise SpecError("must be a finite number", field=f"constants.{c}")
+        if self.volume is not None and self.volume not in state_names:
+            raise SpecError("must name a state (the volume state)", field="volume", token=str(self.volume))
+        for s in self.states:
+            if s.intensive and s.name == self.volume:
+                raise SpecError("the volume state cannot be intensive", field=f"states.{s.name}.intensive")
 
     # ------------------------------------------------------------------ parsing
     @cached_property
@@ -205,6 +212,8 @@ class ModelSpec:
             output_names=tuple(self.outputs),
             outputs=tuple(outs[o] for o in self.outputs),
             nonnegative=tuple(s.nonnegative for s in self.states),
+            volume=self.volume,
+            intensive=tuple(s.intensive for s in self.states) if self.volume is not None else (),
         )
 
     def rate_expressions(self) -> dict[str, sp.Expr]:
@@ -246,11 +255,15 @@ class ModelSpec:
 
     # ------------------------------------------------------------------ serialisation
     def to_json(self) -> dict[str, Any]:
+        # "volume" and a state's "intensive" are written only when set, so that the JSON (and the
+        # content hash) of a model without withdrawals is what it was before they existed
         return {
             "name": self.name,
             "description": self.description,
+            **({"volume": self.volume} if self.volume is not None else {}),
             "states": [
                 {"name": s.name, "unit": s.unit, "nonnegative": s.nonnegative, "description": s.description}
+                | ({"intensive": True} if s.intensive else {})
                 for s in self.states
             ],
             "inputs": list(self.inputs),
@@ -303,6 +316,7 @@ class ModelSpec:
             derivatives=_map(data, "derivatives"),
             outputs=_map(data, "outputs"),
             effects=tuple(_list(data, "effects")),
+            volume=_volume(data),
         )
         return spec.validate()
 
@@ -330,6 +344,9 @@ class ModelSpec:
             "derivatives": dict(self.derivatives),
             "outputs": dict(self.outputs),
         }
+        if self.volume is not None:  # the withdrawal layout travels with the compiled model's system
+            payload["volume"] = self.volume
+            payload["intensive"] = [s.intensive for s in self.states]
         text = json.dumps(payload, separators=(",", ":"))
         return hashlib.sha256(text.encode()).hexdigest()[:16]
 
@@ -362,9 +379,9 @@ def _dependency_order(rates: dict[str, str]) -> dict[str, str]:
     return {name: rates[name] for name in ordered}
 
 
-FIELDS = ("name", "description", "states", "inputs", "constants", "parameters", "rates", "derivatives", "outputs",
-          "effects")
-STATE_FIELDS = ("name", "unit", "nonnegative", "description")
+FIELDS = ("name", "description", "volume", "states", "inputs", "constants", "parameters", "rates", "derivatives",
+          "outputs", "effects")
+STATE_FIELDS = ("name", "unit", "nonnegative", "intensive", "description")
 PARAMETER_FIELDS = ("name", "lower", "upper", "unit", "scale", "nominal", "description")
 
 
@@ -410,11 +427,20 @@ def _state(s: Any, i: int) -> State:
     if not isinstance(s, Mapping) or "name" not in s:
         raise SpecError("must be a name or an object with 'name'", field=f"states[{i}]")
     s = _fields(s, f"states.{s['name']}", STATE_FIELDS, ("name",))
-    nonneg = s.get("nonnegative", True)
-    if not isinstance(nonneg, bool):
-        raise SpecError("must be true or false", field=f"states.{s['name']}.nonnegative")
-    return State(name=s["name"], unit=str(s.get("unit", "")), nonnegative=nonneg,
-                 description=str(s.get("description", "")))
+    flags = {}
+    for key, default in (("nonnegative", True), ("intensive", False)):
+        flags[key] = s.get(key, default)
+        if not isinstance(flags[key], bool):
+            raise SpecError("must be true or false", field=f"states.{s['name']}.{key}")
+    return State(name=s["name"], unit=str(s.get("unit", "")), nonnegative=flags["nonnegative"],
+                 intensive=flags["intensive"], description=str(s.get("description", "")))
+
+
+def _volume(data: Mapping[str, Any]) -> str | None:
+    v = data.get("volume")
+    if v is not None and not isinstance(v, str):
+        raise SpecError("must be the name of the volume state", field="volume")
+    return v
 
 
 def _parameter(p: Any, i: int) -> Parameter:

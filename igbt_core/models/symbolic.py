@@ -29,6 +29,8 @@ class SymbolicSystem:
     output_names: tuple[str, ...]
     outputs: tuple[sp.Expr, ...]  # one per output, same order
     nonnegative: tuple[bool, ...]  # one per state: is a negative value unphysical?
+    volume: str | None = None  # the volume state, which a sample withdrawal reduces (None: no withdrawals)
+    intensive: tuple[bool, ...] = ()  # one per state (or empty: none): left unchanged by a withdrawal
 
     @property
     def exogenous(self) -> tuple[sp.Symbol, ...]:

@@ -16,7 +16,7 @@ import numpy as np
 
 from igbt_core.models.spec import ModelSpec
 from igbt_core.simulate.codegen import CompiledModel, compile_system
-from igbt_core.simulate.experiment import Experiment, initial_state_vector, segments
+from igbt_core.simulate.experiment import Experiment, initial_state_vector, segment_withdrawals, segments
 from igbt_core.simulate.rodas import STATUS, integrate_batch, integrate_batch_serial
 
 __all__ = ["SimOptions", "SimulationResult", "PreparedExperiments", "prepare", "simulate", "compile_model", "STATUS"]
@@ -135,7 +135,7 @@ class PreparedExperiments:
 
     compiled: CompiledModel
     experiments: tuple[Experiment, ...]
-    arrays: tuple[np.ndarray, ...]  # X0, seg_t, nseg, seg_w, t_out, nout
+    arrays: tuple[np.ndarray, ...]  # X0, seg_t, nseg, seg_w, seg_v, t_out, nout
 
 
 def prepare(
@@ -168,6 +168,7 @@ def _pack_experiments(
     seg_t = np.zeros((ne, maxseg + 1))
     nseg = np.zeros(ne, dtype=np.int64)
     seg_w = np.zeros((ne, maxseg, compiled.nw))
+    seg_v = np.zeros((ne, maxseg))
     t_out = np.full((ne, maxout), np.nan)
     nout = np.zeros(ne, dtype=np.int64)
     for i, (exp, (times, w)) in enumerate(zip(experiments, segs, strict=True)):
@@ -176,10 +177,23 @@ def _pack_experiments(
         seg_t[i, len(times) :] = times[-1]
         nseg[i] = len(times) - 1
         seg_w[i, : len(w)] = w
+        seg_v[i, : len(w)] = segment_withdrawals(exp, times)
         t = np.sort(np.asarray(exp.t_out, dtype=float))
         t_out[i, : len(t)] = t
         nout[i] = len(t)
-    return X0, seg_t, nseg, seg_w, t_out, nout
+    return X0, seg_t, nseg, seg_w, seg_v, t_out, nout
+
+
+def withdrawal_layout(compiled: CompiledModel) -> tuple[int, np.ndarray]:
+    """(index of the volume state or -1, (nx,) bool: the states a withdrawal scales)."""
+    system = compiled.system
+    if system.volume is None:
+        return -1, np.zeros(compiled.nx, dtype=np.bool_)
+    ivol = system.state_names.index(system.volume)
+    intensive = system.intensive or (False,) * compiled.nx
+    extensive = np.array([not c for c in intensive], dtype=np.bool_)
+    extensive[ivol] = False
+    return ivol, extensive
 
 
 def simulate(
@@ -205,7 +219,8 @@ def simulate(
     P = np.ascontiguousarray(np.atleast_2d(np.asarray(theta, dtype=float)))
     if P.ndim != 2 or P.shape[1] != compiled.np:
         raise ValueError(f"theta has {P.shape[-1]} columns, the model has {compiled.np} parameters")
-    X0, seg_t, nseg, seg_w, t_out, nout = prepared.arrays
+    X0, seg_t, nseg, seg_w, seg_v, t_out, nout = prepared.arrays
+    ivol, extensive = withdrawal_layout(compiled)
     n, ne, maxout = P.shape[0], len(experiments), t_out.shape[1]
     Y = np.full((n, ne, maxout, compiled.ny), np.nan)
     X = np.full((n, ne, maxout, compiled.nx), np.nan)
@@ -237,6 +252,9 @@ def simulate(
             seg_t,
             nseg,
             seg_w,
+            seg_v,
+            ivol,
+            extensive,
             t_out,
             nout,
             opts.rtol,

@@ -342,3 +342,5 @@ def compile_system(system: SymbolicSystem) -> CompiledModel:
         model = CompiledModel(system, key, _load_part(system, key, "states"))
         _LOADED[key] = model
         return model
+    if system.volume is not None:  # the withdrawal layout is part of the CompiledModel's system
+        parts.append(repr((system.volume, system.intensive)))

@@ -1,4 +1,4 @@
-"""``Experiment``: initial state, piecewise-constant inputs, constants and output times."""
+"""``Experiment``: initial state, piecewise-constant inputs, sample withdrawals, constants and output times."""
 
 from __future__ import annotations
 
@@ -13,11 +13,15 @@ import sympy as sp
 from igbt_core.errors import ExperimentError
 from igbt_core.models.spec import GROUP_PATTERN
 from igbt_core.models.symbolic import SymbolicSystem
+from igbt_core.simulate.feeds import MAX_PIECES, normalise_inputs
 
-__all__ = ["Experiment", "ExperimentError", "segments", "initial_state_vector"]
+__all__ = ["Experiment", "ExperimentError", "segments", "segment_withdrawals", "initial_state_vector"]
 
-MAX_SEGMENTS = 500
+#: the most pieces per input and the most segments (between switches and withdrawals) per experiment
+MAX_SEGMENTS = MAX_PIECES
 MAX_OUTPUT_TIMES = 20_000
+#: the most sample withdrawals per experiment
+MAX_WITHDRAWALS = 100
 
 
 @dataclass(frozen=True)
@@ -26,10 +30,15 @@ class Experiment:
 
     ``initial_state`` keys are state names (masses, ``V``) or output names of the form
     ``state/volume`` (concentrations) together with the volume state. ``inputs`` map an input
-    name to ``[[t_start, t_end, value], …]`` (the input is 0 outside these intervals).
-    ``constants`` override the model's defaults (e.g. ``c_S_in``). ``t_out`` are the times at
-    which outputs are reported (sorted, within ``[t0, t_end]``). ``group``: the experiment's group
-    label (e.g. its strain) for parameters estimated per group (``igbt_core.estimation.groups``).
+    name to ``[[t_start, t_end, value], …]`` (the input is 0 outside these intervals), or to a feed
+    profile ``{"accumulated": [[t, A], …]}`` / ``{"exponential": {…}}``, which is turned into pieces
+    here (:mod:`igbt_core.simulate.feeds`). ``constants`` override the model's defaults (e.g.
+    ``c_S_in``). ``t_out`` are the times at which outputs are reported (sorted, within ``[t0, t_end]``).
+    ``withdrawals`` are sample withdrawals ``[[t, volume], …]`` (the model must name its volume
+    state): at ``t`` the volume falls by ``volume`` and every extensive state by the same fraction,
+    so concentrations are unchanged. Stored sorted by time; two at the same time are one of their sum.
+    ``group``: the experiment's group label (e.g. its strain) for parameters estimated per group
+    (``igbt_core.estimation.groups``).
     """
 
     id: str
@@ -41,8 +50,11 @@ class Experiment:
     role: str = "fit"
     t0: float = 0.0
     group: str | None = None
+    withdrawals: Sequence[Sequence[float]] = ()
 
     def __post_init__(self) -> None:
+        if any(isinstance(v, Mapping) for v in self.inputs.values()):  # feed profiles → pieces
+            object.__setattr__(self, "inputs", normalise_inputs(self.inputs))
         if not isinstance(self.id, str) or not self.id:
             raise ExperimentError("must be a non-empty string", field="id")
         if self.group is not None and not _is_group_label(self.group):
@@ -73,6 +85,31 @@ class Experiment:
         for name, v in self.constants.items():
             if not math.isfinite(float(v)):
                 raise ExperimentError("must be finite", field=f"constants.{name}")
+        object.__setattr__(self, "withdrawals", self._checked_withdrawals())
+
+    def _checked_withdrawals(self) -> tuple[tuple[float, float], ...]:
+        """``withdrawals`` validated (finite, ``t0 ≤ t ≤ t_end``, volume > 0), sorted, same times summed."""
+        if isinstance(self.withdrawals, str | Mapping) or not isinstance(self.withdrawals, Sequence):
+            raise ExperimentError("must be a list of [t, volume]", field="withdrawals")
+        if len(self.withdrawals) > MAX_WITHDRAWALS:
+            raise ExperimentError(f"more than {MAX_WITHDRAWALS} withdrawals", field="withdrawals")
+        by_time: dict[float, float] = {}
+        for i, item in enumerate(self.withdrawals):
+            where = f"withdrawals[{i}]"
+            if isinstance(item, str) or not isinstance(item, Sequence) or len(item) != 2:
+                raise ExperimentError("each withdrawal is [t, volume]", field=where)
+            try:
+                t, v = float(item[0]), float(item[1])
+            except (TypeError, ValueError):
+                raise ExperimentError("each withdrawal is [t, volume] (numbers)", field=where) from None
+            if not (math.isfinite(t) and math.isfinite(v)):
+                raise ExperimentError("time and volume must be finite", field=where)
+            if not self.t0 <= t <= self.t_end:
+                raise ExperimentError(f"time must be within [t0, t_end] = [{self.t0:g}, {self.t_end:g}]", field=where)
+            if v <= 0:
+                raise ExperimentError("volume must be > 0", field=where)
+            by_time[t] = by_time.get(t, 0.0) + v
+        return tuple(sorted(by_time.items()))
 
     def with_t_out(self, t_out: Sequence[float]) -> Experiment:
         from dataclasses import replace
@@ -81,6 +118,7 @@ class Experiment:
 
     def to_json(self) -> dict[str, Any]:
         group = {} if self.group is None else {"group": self.group}
+        withdrawals = {"withdrawals": [list(w) for w in self.withdrawals]} if self.withdrawals else {}
         return {
             "id": self.id,
             "role": self.role,
@@ -90,7 +128,7 @@ class Experiment:
             "t0": self.t0,
             "t_end": self.t_end,
             "t_out": list(self.t_out),
-        } | group
+        } | group | withdrawals
 
 
 def _is_group_label(label: object) -> bool:
@@ -176,6 +214,11 @@ def segments(
             for z in (float(a), float(b)):
                 if t0 < z < t1:
                     cuts.add(z)
+    if experiment.withdrawals and system.volume is None:
+        raise ExperimentError("the model names no volume state (its \"volume\" field)", field="withdrawals")
+    for t, _ in experiment.withdrawals:
+        if t0 < t < t1:
+            cuts.add(t)  # a withdrawal at t0 acts at the start of the first segment; at t1 on nothing
     times = np.array(sorted(cuts))
     if times.size - 1 > MAX_SEGMENTS:
         raise ExperimentError(f"more than {MAX_SEGMENTS} input segments", field="inputs")
@@ -187,3 +230,15 @@ def segments(
             w[inside, j] += float(v)  # overlapping pieces add up
     w[:, len(inputs) :] = cvals
     return times, w
+
+
+def segment_withdrawals(experiment: Experiment, times: np.ndarray) -> np.ndarray:
+    """(nseg,) the volume withdrawn at the start of each segment of ``times`` (from :func:`segments`), 0 if none.
+
+    A withdrawal at the last switch time acts on no segment (nothing is integrated after it)."""
+    v = np.zeros(max(times.size - 1, 0))
+    for t, volume in experiment.withdrawals:
+        i = int(np.searchsorted(times, t))
+        if i < v.size and times[i] == t:
+            v[i] += volume
+    return v

@@ -12,8 +12,11 @@ the ``nx × nx`` matrix ``I/(hγ) − J`` and one directional-derivative kernel 
 Jacobian, so the method keeps its order on the augmented system.
 
 Piecewise-constant exogenous inputs are handled by integrating segment by segment and restarting
-at every switch. Output times are hit exactly (the step is shortened), so no interpolation error
-enters the outputs or sensitivities. Every task returns a status code, never an exception.
+at every switch. A sample withdrawal is a jump at a segment start (``seg_v > 0``): the volume state
+falls by the withdrawn volume and every extensive state m by the factor ``1 − v/V``, with the
+sensitivities' jump ``S_m⁺ = (1 − v/V) S_m + m v/V² S_V`` (``S_V`` is unchanged). Output times are
+hit exactly (the step is shortened), so no interpolation error enters the outputs or sensitivities.
+Every task returns a status code, never an exception.
 """
 
 from __future__ import annotations
@@ -32,6 +35,7 @@ from igbt_core.simulate.status import (
     STATUS_SINGULAR,
     STATUS_STEP_CAP,
     STATUS_STEP_UNDERFLOW,
+    STATUS_WITHDRAWAL,
     Status,
 )
 
@@ -46,6 +50,7 @@ __all__ = [
     "STATUS_NON_FINITE",
     "STATUS_NEGATIVE_STATE",
     "STATUS_SINGULAR",
+    "STATUS_WITHDRAWAL",
 ]
 
 _UROUND = 2.2e-16  # unit roundoff: a step below uround·|t| makes no progress
@@ -166,6 +171,9 @@ def _integrate_one(  # type: ignore[no-untyped-def]
     seg_t,
     nseg,
     seg_w,
+    seg_v,
+    ivol,
+    extensive,
     t_out,
     nout,
     rtol,
@@ -238,6 +246,20 @@ def _integrate_one(  # type: ignore[no-untyped-def]
             t_seg_end = max(t_seg_end, t_final)
         if t_seg_end <= t:
             continue
+        # ---- sample withdrawal at this segment's start (a jump; seg_v[iseg] = 0: none) ----------------
+        if seg_v[iseg] > 0.0:
+            vol = x[ivol]
+            if not seg_v[iseg] < vol:
+                return STATUS_WITHDRAWAL, accepted, rejected
+            keep = 1.0 - seg_v[iseg] / vol
+            dkeep = seg_v[iseg] / (vol * vol)  # ∂keep/∂V
+            for i in range(nx):
+                if extensive[i]:
+                    for q in range(ns):
+                        S[i, q] = keep * S[i, q] + x[i] * dkeep * S[ivol, q]
+                    x[i] *= keep
+            x[ivol] = vol - seg_v[iseg]
+        # ---- end of the withdrawal ------------------------------------------------------------------
         # initial step (Hairer's heuristic, bounded by the segment length)
         if h == 0.0:
             rhs(x, p, w, fx)
@@ -469,6 +491,9 @@ _SIG_BATCH = types.void(
     types.float64[:, ::1],  # seg_t (ne, maxseg+1)
     types.int64[::1],  # nseg (ne,)
     types.float64[:, :, ::1],  # seg_w (ne, maxseg, nw)
+    types.float64[:, ::1],  # seg_v (ne, maxseg): volume withdrawn at each segment's start
+    types.int64,  # ivol: index of the volume state (-1: none; then seg_v is all 0)
+    types.boolean[::1],  # extensive (nx,): scaled by a withdrawal (False for V and intensive states)
     types.float64[:, ::1],  # t_out (ne, maxout)
     types.int64[::1],  # nout (ne,)
     types.float64,  # rtol
@@ -489,7 +514,7 @@ _SIG_BATCH = types.void(
 
 @njit(_SIG_BATCH, cache=True, parallel=True, nogil=True)
 def integrate_batch(  # type: ignore[no-untyped-def]
-    rhs, jac, jacp, djac, out, dout, P, X0, seg_t, nseg, seg_w, t_out, nout,
+    rhs, jac, jacp, djac, out, dout, P, X0, seg_t, nseg, seg_w, seg_v, ivol, extensive, t_out, nout,
     rtol, atol, max_steps, neg_tol, nonneg, with_sens, sens_err, h_fixed, Y, X, dY, status, steps,
 ):
     """Integrate every (sample, experiment) pair, in parallel over tasks; fills the outputs."""
@@ -500,7 +525,8 @@ def integrate_batch(  # type: ignore[no-untyped-def]
         e = task % ne
         dy = dY[i, e] if with_sens else dY[0, 0]
         st, acc, rej = _integrate_one(
-            rhs, jac, jacp, djac, out, dout, P[i], X0[e], seg_t[e], nseg[e], seg_w[e], t_out[e], nout[e],
+            rhs, jac, jacp, djac, out, dout, P[i], X0[e], seg_t[e], nseg[e], seg_w[e], seg_v[e], ivol, extensive,
+            t_out[e], nout[e],
             rtol, atol, max_steps, neg_tol, nonneg, with_sens, sens_err, h_fixed, Y[i, e], X[i, e], dy,
         )
         status[i, e] = st

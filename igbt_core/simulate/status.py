@@ -17,6 +17,7 @@ __all__ = [
     "STATUS_NON_FINITE",
     "STATUS_NEGATIVE_STATE",
     "STATUS_SINGULAR",
+    "STATUS_WITHDRAWAL",
 ]
 
 # status codes of one (sample, experiment) task: plain ints, which numba compiles as constants
@@ -26,6 +27,7 @@ STATUS_STEP_UNDERFLOW = 2
 STATUS_NON_FINITE = 3
 STATUS_NEGATIVE_STATE = 4
 STATUS_SINGULAR = 5
+STATUS_WITHDRAWAL = 6
 
 #: status code → actionable message
 STATUS = {
@@ -35,6 +37,7 @@ STATUS = {
     STATUS_NON_FINITE: "non-finite value in the state or right-hand side",
     STATUS_NEGATIVE_STATE: "a non-negative state went negative beyond tolerance",
     STATUS_SINGULAR: "singular iteration matrix",
+    STATUS_WITHDRAWAL: "a sample withdrawal takes at least the whole volume present",
 }
 
 
@@ -47,6 +50,7 @@ class Status(IntEnum):
     NON_FINITE = STATUS_NON_FINITE
     NEGATIVE_STATE = STATUS_NEGATIVE_STATE
     SINGULAR = STATUS_SINGULAR
+    WITHDRAWAL = STATUS_WITHDRAWAL
 
     @property
     def message(self) -> str:

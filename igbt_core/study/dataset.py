@@ -1,8 +1,9 @@
 """The dataset format on disk: ``experiments.json`` + ``measurements.csv`` (long format).
 
 ``experiments.json`` is a JSON list of experiment bodies exactly as ``POST /experiments`` takes
-them (``id``, ``role``, ``initial_state``, ``inputs``, ``constants``, ``t_end``, optionally
-``t_out``). ``measurements.csv`` has the header ``experiment_id,time,output,value[,sigma]``.
+them (``id``, ``role``, ``initial_state``, ``inputs`` (pieces or feed profiles), ``constants``,
+``t_end``, optionally ``t_out`` and ``withdrawals``). ``measurements.csv`` has the header
+``experiment_id,time,output,value[,sigma]``.
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ from typing import Any
 from igbt_core.errors import DatasetError, ExperimentError
 from igbt_core.estimation.problem import Measurement
 from igbt_core.simulate.experiment import Experiment
+from igbt_core.simulate.feeds import normalise_inputs
 
 __all__ = ["Dataset", "load_dataset", "save_dataset", "case_study_dataset", "experiment_from_body"]
 
@@ -45,7 +47,7 @@ def experiment_from_body(body: dict[str, Any], where: str = "experiments[0]") ->
     if not isinstance(body, dict):
         raise ExperimentError("must be an object", field=where)
     allowed = {"id", "role", "initial_state", "inputs", "constants", "t_end", "t_out", "t0", "description",
-               "group"}
+               "withdrawals", "group"}
     extra = set(body) - allowed
     if extra:
         raise ExperimentError("unknown field", field=f"{where}.{sorted(extra)[0]}")
@@ -58,11 +60,12 @@ def experiment_from_body(body: dict[str, Any], where: str = "experiments[0]") ->
             group=body.get("group"),
             role=body.get("role", "fit"),
             initial_state={k: float(v) for k, v in body["initial_state"].items()},
-            inputs={k: [list(map(float, p)) for p in v] for k, v in body.get("inputs", {}).items()},
+            inputs=normalise_inputs(body.get("inputs", {})),
             constants={k: float(v) for k, v in body.get("constants", {}).items()},
             t_end=float(body["t_end"]),
             t_out=tuple(float(t) for t in body.get("t_out", ())),
             t0=float(body.get("t0", 0.0)),
+            withdrawals=body.get("withdrawals", ()),
         )
     except ExperimentError as exc:
         raise exc.with_field(f"{where}.{exc.field}") from None

@@ -11,6 +11,7 @@ from igbt_core.simulate.rodas import (
     STATUS_SINGULAR,
     STATUS_STEP_CAP,
     STATUS_STEP_UNDERFLOW,
+    STATUS_WITHDRAWAL,
     Status,
 )
 from igbt_core.study import casestudy as cs
@@ -18,8 +19,8 @@ from igbt_core.study import casestudy as cs
 
 def test_every_status_code_has_one_name_and_one_message():
     codes = [STATUS_OK, STATUS_STEP_CAP, STATUS_STEP_UNDERFLOW, STATUS_NON_FINITE]
-    codes += [STATUS_NEGATIVE_STATE, STATUS_SINGULAR]
-    assert codes == list(range(6)) and sorted(STATUS) == codes
+    codes += [STATUS_NEGATIVE_STATE, STATUS_SINGULAR, STATUS_WITHDRAWAL]
+    assert codes == list(range(7)) and sorted(STATUS) == codes
     assert [int(s) for s in Status] == codes
     for code in codes:
         assert Status(code).message == STATUS[code]
