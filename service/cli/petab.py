@@ -64,6 +64,14 @@ def _median_seconds(fn: Any, repeat: int) -> float:
 
 
 def _run(args: argparse.Namespace) -> int:
+    if args.petab_command == "export":
+        from service.cli.petab_export import run_export
+
+        return run_export(args)
+    if args.petab_command == "import":
+        from service.cli.petab_import import run_import
+
+        return run_import(args)
     if args.repeat < 1:
         raise CliError("repeat", "must be at least 1")
     if not Path(args.problem).is_file():
@@ -109,7 +117,7 @@ def _add_parser(sub: Any) -> argparse.ArgumentParser:
         help="PEtab v1 problems: the log-likelihood under igbt's simulator",
         description="PEtab v1 problems (an SBML model and its tables), imported by igbt (docs/petab.md).",
     )
-    psub = p.add_subparsers(dest="petab_command", required=True, metavar="{llh}")
+    psub = p.add_subparsers(dest="petab_command", required=True, metavar="{llh,export}")
     llh = psub.add_parser(
         "llh",
         help="PEtab's log-likelihood at given parameters",
@@ -125,6 +133,13 @@ def _add_parser(sub: Any) -> argparse.ArgumentParser:
     )
     llh.add_argument("--repeat", type=int, default=5, help="timed repetitions (the median is reported)")
     llh.add_argument("--json", action="store_true", help="machine-readable output")
+    from service.cli.petab_export import add_export_parser
+
+    add_export_parser(psub)
+    from service.cli.petab_import import add_import_parser
+
+    add_import_parser(psub)
+    psub.metavar = "{llh,export,import}"
     return p
 
 
