@@ -5,12 +5,20 @@ along a vector v (the off-diagonal block of the exact block-triangular sensitivi
 ∂h/∂x, ∂h/∂θ. Each kernel is a module-level ``@njit(signature, cache=True)`` function in a generated
 file under the kernel cache directory, so a new model variant compiles only these small kernels
 and a model seen before loads them from numba's cache.
+
+Two representations (``IGBT_KERNEL_BACKEND``, default ``"ir"``): ``"ir"`` lowers each kernel's
+straight-line source to LLVM IR in one go (:mod:`igbt_core.simulate._straightline`) and
+differentiates ∂f/∂x, ∂f/∂θ along v in forward mode over their CSE-d program; ``"numba"`` is the
+previous path (numba types every statement; directional derivatives as whole second-derivative
+expressions), kept as the benchmark's baseline and as the fallback for source outside the IR
+subset.
 """
 
 from __future__ import annotations
 
 import hashlib
 import importlib.util
+import itertools
 import os
 import sys
 import threading
@@ -23,7 +31,7 @@ from sympy.printing.pycode import PythonCodePrinter
 
 from igbt_core.models.symbolic import SymbolicSystem
 
-__all__ = ["CompiledModel", "compile_system", "generate_source", "kernel_cache_dir"]
+__all__ = ["BACKENDS", "CompiledModel", "compile_system", "generate_source", "kernel_backend", "kernel_cache_dir"]
 
 _CODEGEN_VERSION = "4"
 #: identifiers the generated kernels use themselves (arguments, modules, builtins): a model name
@@ -37,6 +45,8 @@ _KERNEL_NAMES = frozenset({
 #: that numba cannot raise through a first-class function call: it printed "Exception ignored in:
 #: '<numba.core.cpu.CPUContext>' … ZeroDivisionError" on every call and left the output unwritten.
 _NJIT_OPTIONS = 'cache=True, nogil=True, error_model="numpy"'
+#: kernel representations (:func:`generate_source`); ``IGBT_KERNEL_BACKEND`` picks one, default "ir"
+BACKENDS = ("ir", "numba")
 _LOCK = threading.Lock()
 _LOADED: dict[str, CompiledModel] = {}
 
@@ -57,12 +67,13 @@ class CompiledModel:
     new model variant can start screening while they compile.
     """
 
-    def __init__(self, system: SymbolicSystem, key: str, module: ModuleType) -> None:
+    def __init__(self, system: SymbolicSystem, key: str, module: ModuleType, backend: str = "ir") -> None:
         from igbt_core.simulate._kernel import Kernel
         from igbt_core.simulate._signatures import SIG_JAC, SIG_OUT, SIG_RHS
 
         self.system = system
         self.key = key
+        self.backend = backend
         self.rhs = Kernel(module.rhs, SIG_RHS)
         self.jac = Kernel(module.jac, SIG_JAC)
         self.out = Kernel(module.out, SIG_OUT)
@@ -78,7 +89,7 @@ class CompiledModel:
 
         with self._sens_lock:
             if self._sens is None:
-                mod = _load_part(self.system, self.key, "sens")
+                mod = _load_part(self.system, self.key, "sens", self.backend)
                 self._sens = (Kernel(mod.jacp, SIG_JACP), Kernel(mod.djac, SIG_DJAC), Kernel(mod.dout, SIG_DOUT))
             return self._sens
 
@@ -158,14 +169,20 @@ def _assignments(exprs: list[tuple[str, sp.Expr]], printer: _Printer, indent: st
     return lines
 
 
-def generate_source(system: SymbolicSystem, key: str, part: str = "states") -> str:
+def generate_source(system: SymbolicSystem, key: str, part: str = "states", backend: str = "numba") -> str:
     """The Python source of one kernel module for ``system``.
 
     ``part="states"``: f, ∂f/∂x, h (all a state-only simulation needs); ``part="sens"``: ∂f/∂θ,
     the directional derivatives of ∂f/∂x and ∂f/∂θ, ∂h/∂x and ∂h/∂θ (forward sensitivities).
+    ``backend="numba"``: each kernel is an ``@njit`` function numba types statement by statement;
+    ``"ir"``: the same kernel source lowered to LLVM IR in one go (:mod:`._straightline`) inside a
+    one-line ``@njit`` wrapper — same operations, compiled several times faster. Raises
+    :class:`~igbt_core.simulate._straightline.UnsupportedKernelError` when ``"ir"`` cannot lower a kernel.
     """
     if part not in ("states", "sens"):
         raise ValueError("part must be 'states' or 'sens'")
+    if backend not in BACKENDS:
+        raise ValueError(f"backend must be one of {', '.join(BACKENDS)}")
     printer = _Printer({"fully_qualified_modules": True, "standard": "python3"})
     rename = _renamed(system)
     xs, ps, ws = (tuple(rename.get(s, s) for s in group) for group in (system.states, system.parameters,
@@ -227,17 +244,12 @@ def generate_source(system: SymbolicSystem, key: str, part: str = "states") -> s
             *_assignments([(f"y[{i}]", e) for i, e in enumerate(h)], printer, ind),
             "",
         ]
-        return "\n".join(head + body)
+        return _render("\n".join(head + body), backend)
     jacp = [[_diff(f[i], ps[j]) for j in range(n_p)] for i in range(nx)]
-    # directional derivatives along v: (DJ[v])_il = Σ_k ∂J_il/∂x_k v_k, same for Jp
-    dj = [
-        [sum((_diff(jac[i][l], xs[k]) * v[k] for k in range(nx)), sp.Integer(0)) for l in range(nx)]
-        for i in range(nx)
-    ]
-    djp = [
-        [sum((_diff(jacp[i][j], xs[k]) * v[k] for k in range(nx)), sp.Integer(0)) for j in range(n_p)]
-        for i in range(nx)
-    ]
+    if backend == "numba":  # the v4 kernels: directional derivatives as sums of second derivatives
+        directional = _assignments(_symbolic_directional(jac, jacp, xs, v), printer, ind)
+    else:
+        directional = _tangent_assignments(dense("DJ", jac) + dense("DJp", jacp), xs, v, printer, ind)
     hx = [[_diff(h[i], xs[j]) for j in range(nx)] for i in range(ny)]
     hp = [[_diff(h[i], ps[j]) for j in range(n_p)] for i in range(ny)]
     body = [
@@ -253,7 +265,7 @@ def generate_source(system: SymbolicSystem, key: str, part: str = "states") -> s
         *unpack(with_v=True),
         *zero("DJ", nx, nx),
         *zero("DJp", nx, n_p),
-        *_assignments(dense("DJ", dj) + dense("DJp", djp), printer, ind),
+        *directional,
         "",
         "",
         f"@njit(SIG_DOUT, {_NJIT_OPTIONS})",
@@ -264,7 +276,89 @@ def generate_source(system: SymbolicSystem, key: str, part: str = "states") -> s
         *_assignments(dense("Hx", hx) + dense("Hp", hp), printer, ind),
         "",
     ]
-    return "\n".join(head + body)
+    return _render("\n".join(head + body), backend)
+
+
+def _symbolic_directional(
+    jac: list[list[sp.Expr]], jacp: list[list[sp.Expr]], xs: tuple[sp.Symbol, ...], v: tuple[sp.Symbol, ...]
+) -> list[tuple[str, sp.Expr]]:
+    """(DJ[v])_il = Σ_k ∂J_il/∂x_k v_k and the same for Jp, as whole expressions (CSE-d afterwards)."""
+    nx = len(xs)
+    out = []
+    for name, rows in (("DJ", jac), ("DJp", jacp)):
+        for i, row in enumerate(rows):
+            for j, e in enumerate(row):
+                d = sum((_diff(e, xs[k]) * v[k] for k in range(nx)), sp.Integer(0))
+                if d != 0:
+                    out.append((f"{name}[{i}, {j}]", d))
+    return out
+
+
+def _tangent_assignments(
+    exprs: list[tuple[str, sp.Expr]],
+    xs: tuple[sp.Symbol, ...],
+    v: tuple[sp.Symbol, ...],
+    printer: _Printer,
+    indent: str,
+) -> list[str]:
+    """``target = d/dε expr(x + ε v)`` lines: forward-mode differentiation of the CSE-d program of
+    ``exprs`` (each ``_s = …`` line gets its tangent ``_d… = Σ ∂(…)/∂s · ds``), so the directional
+    derivatives of ∂f/∂x and ∂f/∂θ cost a few small derivatives per line instead of every second
+    derivative of f expanded and CSE-d again. Same values as :func:`_symbolic_directional` up to rounding."""
+    if not exprs:
+        return [indent + "pass"]
+    repl, reduced = sp.cse(
+        [e for _, e in exprs], symbols=sp.numbered_symbols("_s", real=True), optimizations=None, order="none"
+    )
+    tangent: dict[sp.Symbol, sp.Expr] = dict(zip(xs, v, strict=True))
+    dsyms = sp.numbered_symbols("_d", real=True)
+    lines = []
+
+    def differential(e: sp.Expr) -> sp.Expr:
+        terms = [_diff(e, s) * tangent[s] for s in sorted(e.free_symbols & tangent.keys(), key=str)]
+        return sp.Add(*terms) if terms else sp.S.Zero
+
+    for sym, val in repl:
+        lines.append(f"{indent}{sym} = {printer.doprint(val)}")
+        d = differential(val)
+        if d != 0:
+            dsym = next(dsyms)
+            lines.append(f"{indent}{dsym} = {printer.doprint(d)}")
+            tangent[sym] = dsym
+    for (target, _), val in zip(exprs, reduced, strict=True):
+        d = differential(val)
+        if d != 0:
+            lines.append(f"{indent}{target} = {printer.doprint(d)}")
+    return lines
+
+
+def _render(source: str, backend: str) -> str:
+    """A ``"numba"`` kernel module as is, or (``"ir"``) with each kernel a straight-line IR intrinsic
+    called from an ``@njit`` wrapper with the same decorator and arguments."""
+    if backend == "numba":
+        return source
+    from igbt_core.simulate._straightline import parse_kernel
+
+    lines = source.split("\n")
+    starts = [i for i, line in enumerate(lines) if line.startswith("@njit(")] + [len(lines)]
+    out = [*lines[: starts[0]], "from igbt_core.simulate._straightline import straight_line", "", ""]
+    for a, b in itertools.pairwise(starts):
+        decorator, definition = lines[a], lines[a + 1]
+        source = "\n".join(lines[a + 1 : b]).rstrip() + "\n"
+        fn = parse_kernel(source)  # raises UnsupportedKernelError before anything is written
+        args = ", ".join(arg.arg for arg in fn.args.args)
+        sig = decorator[len("@njit(") : decorator.index(",")]
+        out += [
+            f"_{fn.name}_body = straight_line({source!r}, {sig})",
+            "",
+            "",
+            decorator,
+            definition,
+            f"    _{fn.name}_body({args})",
+            "",
+            "",
+        ]
+    return "\n".join(out).rstrip() + "\n"
 
 
 def _diff(expr: sp.Expr, symbol: sp.Symbol) -> sp.Expr:
@@ -309,6 +403,8 @@ def _system_key(system: SymbolicSystem) -> str:
     ]
     if _renamed(system):  # such kernels were generated without renaming before: never reuse those files
         parts.append("renamed")
+    if system.volume is not None:  # the withdrawal layout is part of the CompiledModel's system
+        parts.append(repr((system.volume, system.intensive)))
     return hashlib.sha256("|".join(parts).encode()).hexdigest()[:20]
 
 
@@ -322,25 +418,49 @@ def _load_module(path: Path, name: str) -> ModuleType:
     return module
 
 
-def _load_part(system: SymbolicSystem, key: str, part: str) -> ModuleType:
-    path = kernel_cache_dir() / f"igbt_kernels_{key}_{part}.py"
-    if not path.exists():
-        source = generate_source(system, key, part)
-        tmp = path.with_suffix(f".{os.getpid()}.{threading.get_ident()}.tmp")
-        tmp.write_text(source)
-        os.replace(tmp, path)  # atomic: concurrent processes never see a partial file
-    return _load_module(path, f"igbt_kernels_{key}_{part}")
+def kernel_backend() -> str:
+    """The kernel representation new kernels are generated in: ``IGBT_KERNEL_BACKEND`` or ``"ir"``."""
+    backend = os.environ.get("IGBT_KERNEL_BACKEND", "ir")
+    if backend not in BACKENDS:
+        raise ValueError(f"IGBT_KERNEL_BACKEND must be one of {', '.join(BACKENDS)}, not {backend!r}")
+    return backend
 
 
-def compile_system(system: SymbolicSystem) -> CompiledModel:
-    """Generate (or reuse) and compile the kernels of ``system``; cached in memory and on disk."""
+def _load_part(system: SymbolicSystem, key: str, part: str, backend: str) -> ModuleType:
+    """The kernel module of one part, generated on first use (in ``backend``, or ``"numba"`` when the
+    straight-line lowering does not support the model's source, e.g. a function outside it)."""
+    from igbt_core.simulate._straightline import UnsupportedKernelError
+
+    backends = [backend]
+    if backend != "numba":
+        backends.append("numba")
+    for backend in backends:
+        suffix = "" if backend == "numba" else f"_{backend}"  # the numba files keep their v4 names
+        name = f"igbt_kernels_{key}_{part}{suffix}"
+        path = kernel_cache_dir() / f"{name}.py"
+        if not path.exists():
+            try:
+                source = generate_source(system, key, part, backend)
+            except UnsupportedKernelError:
+                continue
+            tmp = path.with_suffix(f".{os.getpid()}.{threading.get_ident()}.tmp")
+            tmp.write_text(source)
+            os.replace(tmp, path)  # atomic: concurrent processes never see a partial file
+        return _load_module(path, name)
+    raise AssertionError("the numba backend lowers every kernel")  # pragma: no cover
+
+
+def compile_system(system: SymbolicSystem, backend: str | None = None) -> CompiledModel:
+    """Generate (or reuse) and compile the kernels of ``system``; cached in memory and on disk.
+    ``backend``: one of :data:`BACKENDS` (default :func:`kernel_backend`)."""
     key = _system_key(system)
+    backend = backend or kernel_backend()
+    if backend not in BACKENDS:
+        raise ValueError(f"backend must be one of {', '.join(BACKENDS)}")
     with _LOCK:
-        cached = _LOADED.get(key)
+        cached = _LOADED.get(key + backend)
         if cached is not None:
             return cached
-        model = CompiledModel(system, key, _load_part(system, key, "states"))
-        _LOADED[key] = model
+        model = CompiledModel(system, key, _load_part(system, key, "states", backend), backend)
+        _LOADED[key + backend] = model
         return model
-    if system.volume is not None:  # the withdrawal layout is part of the CompiledModel's system
-        parts.append(repr((system.volume, system.intensive)))
