@@ -34,7 +34,7 @@ from igbt_core.petab.sbml import TIME, PetabImportError, SbmlModel, read_sbml
 from igbt_core.simulate import Experiment, SimOptions, prepare, simulate
 from igbt_core.simulate.codegen import CompiledModel, compile_system
 
-__all__ = ["ImportedProblem", "Likelihood", "import_problem", "PetabImportError"]
+__all__ = ["ImportedProblem", "Likelihood", "PetabImportError", "PetabTables", "import_problem"]
 
 LOG2PI = math.log(2.0 * math.pi)
 LN10 = math.log(10.0)
@@ -65,13 +65,14 @@ class _Group:
     ds: Callable[..., Any]
 
 
-class ImportedProblem:
-    """A PEtab problem ready for :meth:`likelihood`. Build it with :func:`import_problem`."""
+class PetabTables:
+    """A PEtab v1 problem read (tables by ``petab``, the model by :func:`read_sbml`), not compiled:
+    θ (the estimated parameters), their nominal values, scales and bounds, the fixed parameters,
+    and the values of table cells and of each condition's quantities in terms of θ."""
 
     def __init__(self, yaml_path: str | Path) -> None:
         import petab.v1 as petab
 
-        t0 = time.perf_counter()
         self.yaml_path = Path(yaml_path)
         problem = petab.Problem.from_yaml(str(yaml_path))
         self.petab_problem = problem
@@ -94,11 +95,20 @@ class ImportedProblem:
             sp.Symbol(str(i), real=True): sp.Float(float(v))
             for i, v in par[par["estimate"] != 1]["nominalValue"].items()
         }
-        self._build(problem)
-        self.compile_seconds = time.perf_counter() - t0
+        meas = problem.measurement_df
+        if "preequilibrationConditionId" in meas and meas["preequilibrationConditionId"].notna().any():
+            bad = meas.index[meas["preequilibrationConditionId"].notna()][0]
+            raise PetabImportError(
+                "uses pre-equilibration, which igbt does not import", field=f"measurement_table[{bad}]"
+            )
+        times = meas["time"].astype(float)
+        if not np.all(np.isfinite(times)):
+            raise PetabImportError(
+                "steady-state measurements (time inf) are not imported", field="measurement_table.time"
+            )
+        self.condition_ids = tuple(dict.fromkeys(str(c) for c in meas["simulationConditionId"]))
 
-    # ------------------------------------------------------------------ model
-    def _value(self, raw: Any, where: str) -> sp.Expr:
+    def value(self, raw: Any, where: str) -> sp.Expr:
         """A table cell: a number, or a PEtab parameter id (estimated: its θ symbol; fixed: its value)."""
         if isinstance(raw, (int, float, np.floating, np.integer)):
             if not math.isfinite(float(raw)):
@@ -106,7 +116,7 @@ class ImportedProblem:
             return sp.Float(float(raw))
         text = str(raw).strip()
         try:
-            return self._value(float(text), where)
+            return self.value(float(text), where)
         except ValueError:
             pass
         s = sp.Symbol(text, real=True)
@@ -116,7 +126,7 @@ class ImportedProblem:
             return self.fixed[s]
         raise PetabImportError(f"{text!r} is neither a number nor a parameter of the parameter table", field=where)
 
-    def _condition_values(self, problem: Any, cid: str) -> dict[sp.Symbol, sp.Expr]:
+    def condition_values(self, problem: Any, cid: str) -> dict[sp.Symbol, sp.Expr]:
         """Entity values (and species initial values) in condition ``cid``, in terms of θ."""
         model = self.sbml
         values: dict[sp.Symbol, sp.Expr] = dict(model.entities)
@@ -139,7 +149,7 @@ class ImportedProblem:
                     )
                 if _is_nan(raw):
                     continue  # PEtab v1: an empty cell keeps the model's value (no pre-equilibration here)
-                values[s] = self._value(raw, f"condition_table[{cid}].{col}")
+                values[s] = self.value(raw, f"condition_table[{cid}].{col}")
         elif cond is not None:
             raise PetabImportError("is not in the condition table", field=f"simulationConditionId {cid}")
         # resolve entities that refer to others (initial assignments); θ symbols stay
@@ -161,20 +171,41 @@ class ImportedProblem:
                 raise PetabImportError(f"depends on {sorted(map(str, left))}, which have no value", field=str(s))
         return resolved
 
+    def input_pieces(self, per_cond: dict[sp.Symbol, sp.Expr], cid: str) -> dict[str, list[list[float]]]:
+        """The piecewise-constant inputs of condition ``cid`` as igbt pieces ``[[s, e, v], …]`` (empty
+        pieces, s ≥ e, left out). Starts, ends and values must be numbers there (not θ)."""
+        out: dict[str, list[list[float]]] = {}
+        for u, pieces in self.sbml.inputs.items():
+            rows = []
+            for k, piece in enumerate(pieces):
+                vals = []
+                for what, e in (("start", piece.start), ("end", piece.end), ("value", piece.value)):
+                    v = e.xreplace(per_cond)
+                    if not v.is_Number:
+                        raise PetabImportError(
+                            f"piece {k + 1} of input {u}: its {what} depends on estimated parameters "
+                            f"({sorted(map(str, v.free_symbols))}); igbt inputs are numbers per experiment",
+                            field=f"condition_table[{cid}]",
+                        )
+                    vals.append(float(v))
+                if vals[0] < vals[1]:
+                    rows.append(vals)
+            out[str(u)] = rows
+        return out
+
+
+class ImportedProblem(PetabTables):
+    """A PEtab problem ready for :meth:`likelihood`. Build it with :func:`import_problem`."""
+
+    def __init__(self, yaml_path: str | Path) -> None:
+        t0 = time.perf_counter()
+        super().__init__(yaml_path)
+        self._build(self.petab_problem)
+        self.compile_seconds = time.perf_counter() - t0
+
     def _build(self, problem: Any) -> None:  # noqa: C901 - the mapping in one place
         meas = problem.measurement_df
-        if "preequilibrationConditionId" in meas and meas["preequilibrationConditionId"].notna().any():
-            bad = meas.index[meas["preequilibrationConditionId"].notna()][0]
-            raise PetabImportError(
-                "uses pre-equilibration, which igbt does not import", field=f"measurement_table[{bad}]"
-            )
-        times = meas["time"].astype(float)
-        if not np.all(np.isfinite(times)):
-            raise PetabImportError(
-                "steady-state measurements (time inf) are not imported", field="measurement_table.time"
-            )
-        self.condition_ids = tuple(dict.fromkeys(str(c) for c in meas["simulationConditionId"]))
-        per_cond = {c: self._condition_values(problem, c) for c in self.condition_ids}
+        per_cond = {c: self.condition_values(problem, c) for c in self.condition_ids}
         model = self.sbml
         nc = len(self.condition_ids)
         indicators = [sp.Symbol(f"cond{i}", real=True) for i in range(nc)]
@@ -192,7 +223,7 @@ class ImportedProblem:
                 return k
             return sp.Add(*[d * v for d, v in zip(indicators, vals, strict=True)])
 
-        entity_map = {s: combined(s) for s in model.entities}
+        entity_map = {s: combined(s) for s in model.entities if s not in _input_only(model)}
         # states: numeric per-condition initial value, or a shift by x0(θ)
         state_syms = list(model.states)
         uses_time = any(TIME in e.free_symbols for e in model.rhs.values())
@@ -220,6 +251,8 @@ class ImportedProblem:
         ren.update({s: sp.Symbol(f"p{i}", real=True) for i, s in enumerate(self.theta_symbols)})
         exo = indicators + constants
         ren.update({s: sp.Symbol(f"c{i}", real=True) for i, s in enumerate(exo)})
+        input_syms = list(model.inputs)
+        ren.update({s: sp.Symbol(f"u{i}", real=True) for i, s in enumerate(input_syms)})
         outputs = [e.xreplace(ren) for e in self._output_exprs] or [sp.Integer(0)]
         for i, e in enumerate(rhs + outputs):
             left = e.xreplace(ren).free_symbols - set(ren.values())
@@ -230,7 +263,7 @@ class ImportedProblem:
             name=self.yaml_path.stem,
             states=tuple(ren[s] for s in state_syms),
             parameters=tuple(ren[s] for s in self.theta_symbols),
-            inputs=(),
+            inputs=tuple(ren[s] for s in input_syms),
             constants=tuple(ren[s] for s in exo),
             rhs=tuple(e.xreplace(ren) for e in rhs),
             output_names=tuple(f"m{i}" for i in range(len(outputs))),
@@ -247,6 +280,8 @@ class ImportedProblem:
             t_end = max(t_out[-1], 1e-6) if t_out else 1.0
             consts = {f"c{j}": (1.0 if j == i else 0.0) for j in range(nc)}
             consts.update({f"c{nc + k}": const_values[k][i] for k in range(len(constants))})
+            pieces = self.input_pieces(per_cond[cid], cid)
+            inputs = {str(ren[u]): pieces[str(u)] for u in input_syms}
             exps.append(
                 Experiment(
                     id=cid,
@@ -254,6 +289,7 @@ class ImportedProblem:
                     t_end=t_end,
                     t_out=t_out,
                     constants=consts,
+                    inputs=inputs,
                 )
             )
         self.experiments = tuple(exps)
@@ -265,7 +301,7 @@ class ImportedProblem:
 
         obs = problem.observable_df
         model = self.sbml
-        known = set(model.entities) | set(model.states) | set(model.assignments) | {TIME}
+        known = set(model.entities) | set(model.states) | set(model.assignments) | set(model.inputs) | {TIME}
         self._output_index: dict[sp.Symbol, int] = {}
         self._output_exprs: list[sp.Expr] = []
         self._obs_formula: dict[str, sp.Expr] = {}
@@ -320,7 +356,7 @@ class ImportedProblem:
                 raw = meas.at[rows[0], col] if col in meas else np.nan
                 values = split_parameter_replacement_list(raw)
                 for i, v in enumerate(values):
-                    subs[sp.Symbol(f"{prefix}{i + 1}_{oid}", real=True)] = self._value(v, f"{where}.{col}")
+                    subs[sp.Symbol(f"{prefix}{i + 1}_{oid}", real=True)] = self.value(v, f"{where}.{col}")
             exprs = []
             for formula in (self._obs_formula[oid], self._noise_formula[oid]):
                 e = formula.xreplace(subs).xreplace(to_m).xreplace(self.fixed)
@@ -402,6 +438,16 @@ def _chain(parts: list[Any], dM: np.ndarray, shape: tuple[int, ...]) -> np.ndarr
     nm = dM.shape[1]
     cols = np.stack([np.broadcast_to(np.asarray(v, dtype=float), shape) for v in parts], axis=1)
     return cols[:, nm:] + np.einsum("km,kmp->kp", cols[:, :nm], dM)
+
+
+def _input_only(model: SbmlModel) -> set[sp.Symbol]:
+    """The entities that only the input pieces use (their starts, ends and values)."""
+    pieces = {e for ps in model.inputs.values() for p in ps for e in (p.start, p.end, p.value) if e.is_Symbol}
+    used: set[sp.Basic] = set()
+    for group in (model.rhs, model.initial, model.assignments, model.entities):
+        for e in group.values():
+            used |= e.free_symbols
+    return {s for s in pieces if s not in used}  # type: ignore[misc]
 
 
 def _is_nan(raw: Any) -> bool:

@@ -9,20 +9,29 @@ SBML element.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import sympy as sp
 
 from igbt_core.errors import IgbtError
 
-__all__ = ["PetabImportError", "SbmlModel", "TIME", "read_sbml"]
+__all__ = ["InputPiece", "PetabImportError", "SbmlModel", "TIME", "read_sbml"]
 
 TIME = sp.Symbol("time", real=True)  # SBML's csymbol time: igbt integrates it as an extra state
 
 
 class PetabImportError(IgbtError):
     """A PEtab problem (or its SBML model) uses something igbt does not import."""
+
+
+@dataclass(frozen=True)
+class InputPiece:
+    """One term ``v · [s ≤ time < e]`` of a piecewise-constant input (each a number or an entity)."""
+
+    start: sp.Expr
+    end: sp.Expr
+    value: sp.Expr
 
 
 @dataclass(frozen=True)
@@ -35,6 +44,8 @@ class SbmlModel:
     entities: dict[sp.Symbol, sp.Expr]  # constant parameters/compartments: default value (may use entities)
     assignments: dict[sp.Symbol, sp.Expr]  # assignment-rule targets, fully substituted
     species: frozenset[str]  # ids of species (condition tables may set their initial values)
+    # piecewise-constant time inputs: an assignment rule Σ piecewise(v_k, s_k <= time < e_k, 0)
+    inputs: dict[sp.Symbol, tuple[InputPiece, ...]] = field(default_factory=dict)
 
 
 def _libsbml():  # type: ignore[no-untyped-def]
@@ -43,7 +54,7 @@ def _libsbml():  # type: ignore[no-untyped-def]
     return libsbml
 
 
-def _math(obj: object, where: str) -> sp.Expr:
+def _math(obj: object, where: str, *, allow_piecewise: bool = False) -> sp.Expr:
     from sbmlmath import sbml_math_to_sympy
     from sbmlmath.csymbol import TimeSymbol
 
@@ -58,8 +69,11 @@ def _math(obj: object, where: str) -> sp.Expr:
             raise PetabImportError(f"uses the SBML symbol {atom!r}, which igbt does not import", field=where)
     if subs:
         expr = expr.xreplace(subs)
-    if expr.atoms(sp.Function) - {f for f in expr.atoms(sp.Function) if _supported_function(f)}:
-        bad = sorted(str(type(f).__name__) for f in expr.atoms(sp.Function) if not _supported_function(f))
+    def ok(f: sp.Basic) -> bool:
+        return _supported_function(f) or (allow_piecewise and isinstance(f, sp.Piecewise))
+
+    if any(not ok(f) for f in expr.atoms(sp.Function)):
+        bad = sorted(str(type(f).__name__) for f in expr.atoms(sp.Function) if not ok(f))
         raise PetabImportError(f"uses {', '.join(bad)}, which igbt's simulator does not support", field=where)
     return expr  # already sympy (sbmlmath builds it from the MathML tree; no text is parsed)
 
@@ -69,6 +83,56 @@ _FUNCTIONS = (sp.exp, sp.log, sp.tanh, sp.Abs, sp.Min, sp.Max, sp.sinh, sp.cosh,
 
 def _supported_function(f: sp.Basic) -> bool:
     return isinstance(f, _FUNCTIONS)
+
+
+_INPUT_FORM = "a sum of piecewise(v, (time >= s) && (time < e), 0) terms (a piecewise-constant input)"
+
+
+def _input_pieces(expr: sp.Expr, where: str) -> tuple[InputPiece, ...]:
+    """The pieces of ``Σ_k c_k · piecewise(v_k, (time >= s_k) && (time < e_k), 0)`` (``c_k`` a
+    number, s/e/v numbers or symbols), or :class:`PetabImportError`: any other piecewise is refused."""
+    pieces = []
+    for term in sp.Add.make_args(expr):
+        coeff, rest = term.as_coeff_Mul()
+        if not isinstance(rest, sp.Piecewise) or len(rest.args) != 2:
+            raise PetabImportError(f"uses Piecewise other than {_INPUT_FORM}", field=where)
+        (value, cond), (zero, other) = rest.args
+        if zero != 0 or other is not sp.true or not _plain(value) or not isinstance(cond, sp.And):
+            raise PetabImportError(f"uses Piecewise other than {_INPUT_FORM}", field=where)
+        start = end = None
+        for rel in cond.args:
+            bound = _time_bound(rel)
+            if bound is None:
+                raise PetabImportError(f"uses Piecewise other than {_INPUT_FORM}", field=where)
+            kind, b = bound
+            if kind == "start" and start is None:
+                start = b
+            elif kind == "end" and end is None:
+                end = b
+            else:
+                raise PetabImportError(f"uses Piecewise other than {_INPUT_FORM}", field=where)
+        if start is None or end is None:
+            raise PetabImportError(f"uses Piecewise other than {_INPUT_FORM}", field=where)
+        pieces.append(InputPiece(start, end, value if coeff == 1 else coeff * value))
+    return tuple(pieces)
+
+
+def _plain(e: sp.Basic) -> bool:
+    """A number or one symbol (not time): what a piece's start, end and value may be."""
+    return bool(e.is_Number) or (isinstance(e, sp.Symbol) and e != TIME)
+
+
+def _time_bound(rel: sp.Basic) -> tuple[str, sp.Expr] | None:
+    """``time >= s`` → ("start", s); ``time < e`` → ("end", e) (either orientation); else None."""
+    if isinstance(rel, sp.GreaterThan) and rel.lhs == TIME and _plain(rel.rhs):
+        return "start", rel.rhs
+    if isinstance(rel, sp.LessThan) and rel.rhs == TIME and _plain(rel.lhs):
+        return "start", rel.lhs
+    if isinstance(rel, sp.StrictLessThan) and rel.lhs == TIME and _plain(rel.rhs):
+        return "end", rel.rhs
+    if isinstance(rel, sp.StrictGreaterThan) and rel.rhs == TIME and _plain(rel.lhs):
+        return "end", rel.lhs
+    return None
 
 
 def _substitute_rules(rules: dict[sp.Symbol, sp.Expr]) -> dict[sp.Symbol, sp.Expr]:
@@ -111,12 +175,19 @@ def read_sbml(path: str | Path) -> SbmlModel:  # noqa: C901 - one pass over the 
 
     rules: dict[sp.Symbol, sp.Expr] = {}
     rate_rules: dict[sp.Symbol, sp.Expr] = {}
+    inputs: dict[sp.Symbol, tuple[InputPiece, ...]] = {}
     for rule in model.getListOfRules():
         where = f"rule[{rule.getVariable() or rule.getId()}]"
         if rule.isAlgebraic():
             raise PetabImportError("is an algebraic rule; igbt does not import algebraic rules", field=where)
         target = sym(rule.getVariable())
-        (rules if rule.isAssignment() else rate_rules)[target] = _math(rule, where)
+        expr = _math(rule, where, allow_piecewise=rule.isAssignment())
+        if expr.has(sp.Piecewise):
+            if model.getParameter(rule.getVariable()) is None:
+                raise PetabImportError(f"uses Piecewise; only a parameter may be {_INPUT_FORM}", field=where)
+            inputs[target] = _input_pieces(expr, where)
+            continue
+        (rules if rule.isAssignment() else rate_rules)[target] = expr
     assignments = _substitute_rules(rules)
 
     initial_assignments = {
@@ -143,7 +214,7 @@ def read_sbml(path: str | Path) -> SbmlModel:  # noqa: C901 - one pass over the 
     for p in model.getListOfParameters():
         s = sym(p.getId())
         value = initial_assignments.get(s, sp.Float(p.getValue()) if p.isSetValue() else None)
-        if s in rules:
+        if s in rules or s in inputs:
             continue
         if value is None:
             raise PetabImportError("has no value and no initial assignment", field=f"parameter[{s}]")
@@ -228,4 +299,5 @@ def read_sbml(path: str | Path) -> SbmlModel:  # noqa: C901 - one pass over the 
         entities=entities,
         assignments=assignments,
         species=frozenset(species_ids),
+        inputs=inputs,
     )

@@ -68,6 +68,10 @@ def _run(args: argparse.Namespace) -> int:
         from service.cli.petab_export import run_export
 
         return run_export(args)
+    if args.petab_command == "import":
+        from service.cli.petab_import import run_import
+
+        return run_import(args)
     if args.repeat < 1:
         raise CliError("repeat", "must be at least 1")
     if not Path(args.problem).is_file():
@@ -132,6 +136,10 @@ def _add_parser(sub: Any) -> argparse.ArgumentParser:
     from service.cli.petab_export import add_export_parser
 
     add_export_parser(psub)
+    from service.cli.petab_import import add_import_parser
+
+    add_import_parser(psub)
+    psub.metavar = "{llh,export,import}"
     return p
 
 

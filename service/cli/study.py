@@ -8,7 +8,16 @@ import time
 from pathlib import Path
 from typing import Any
 
-from service.cli._common import Command, argument, check_counts, print_result, require
+from service.cli._common import (
+    Command,
+    argument,
+    check_counts,
+    load_dataset_arg,
+    load_model,
+    print_result,
+    read_json,
+    require,
+)
 
 __all__ = ["CASESTUDY", "FIT", "REPRODUCE", "nrmse_case_study"]
 
@@ -94,14 +103,39 @@ def _cmd_casestudy(args: argparse.Namespace) -> int:
     return 2
 
 
+def _dataset_problem(args: argparse.Namespace) -> Any:
+    """The fit experiments of ``--dataset`` with ``--model`` and the noise model of ``--config``
+    (a study.json as ``igbt petab import`` writes it; default: the case study's Table II)."""
+    from igbt_core.estimation.config import StudyConfig
+    from igbt_core.estimation.problem import Problem
+
+    require(args.model is not None, "model", "required with --dataset (a ModelSpec JSON file or a built-in name)")
+    raw = read_json(args.config, "config") if args.config else {}
+    ds = load_dataset_arg(args.dataset)
+    spec = load_model(args.model)
+    with argument("config"):
+        config = StudyConfig.from_json({k: v for k, v in raw.items() if k != "model"}, model=spec)
+    fit = {e.id for e in ds.experiments if e.role == "fit"}
+    meas = [m for m in ds.measurements if m.experiment_id in fit]
+    with argument("dataset"):
+        return Problem(spec, [e for e in ds.experiments if e.role == "fit"], meas, config.noise)
+
+
 def _cmd_fit(args: argparse.Namespace) -> int:
     check_counts(args, (("nsim", 0), ("nref", 1), ("budget", 1)))
+    require(args.dataset is not None or (args.model is None and args.config is None), "dataset",
+            "required with --model/--config (the case study is fitted without all three)")
+    require(args.dataset is None or args.m_id != "table3", "m_id", "table3 is the case study's; use computed")
+    args.m_id = args.m_id or ("computed" if args.dataset is not None else "table3")
     import numpy as np
 
     from igbt_core.estimation.methods import identify, preset
     from igbt_core.study import casestudy as cs
 
-    problem, data = _case_problem()
+    if args.dataset is not None:
+        problem, data = _dataset_problem(args), None
+    else:
+        problem, data = _case_problem()
     overrides: dict[str, Any] = {}
     if args.nsim is not None:
         overrides["n_sim"] = args.nsim
@@ -123,14 +157,16 @@ def _cmd_fit(args: argparse.Namespace) -> int:
     result = identify(problem, cfg, np.random.default_rng(args.seed), m_id=m_id, seed=args.seed)
     out = result.to_json(problem.parameter_names)
     out["seconds"] = time.perf_counter() - t0
-    total, table = nrmse_case_study(result.theta, data)
-    out["nrmse_total"] = total
-    out["nrmse"] = table
+    if data is not None:
+        total, table = nrmse_case_study(result.theta, data)
+        out["nrmse_total"] = total
+        out["nrmse"] = table
     out["m_id_source"] = args.m_id
 
     def human(d: dict[str, Any]) -> str:
+        nrmse = f", NRMSE_total = {d['nrmse_total']:.3f}" if "nrmse_total" in d else ""
         lines = [
-            f"{d['method']} seed {d['seed']}: Φ = {d['objective']:.4f}, NRMSE_total = {d['nrmse_total']:.3f},"
+            f"{d['method']} seed {d['seed']}: Φ = {d['objective']:.4f}{nrmse},"
             f" N_eval = {d['n_eval']} ({d['n_eval_screening']} screening), {d['seconds']:.2f} s"
         ]
         lines += [f"  {k:<8} {v:.6g}" for k, v in d["parameters"].items()]
@@ -152,13 +188,19 @@ def _add_casestudy(sub: Any) -> argparse.ArgumentParser:
 
 
 def _add_fit(sub: Any) -> argparse.ArgumentParser:
-    p: argparse.ArgumentParser = sub.add_parser("fit", help="one identification on the case study's noisy AV1+AV2 data")
+    p: argparse.ArgumentParser = sub.add_parser(
+        "fit", help="one identification on the case study's noisy AV1+AV2 data, or on a dataset directory")
     p.add_argument("--method", default="M5", choices=["M1", "M2", "M3", "M4", "M5", "M6"])
+    p.add_argument("--dataset", default=None,
+                   help="a dataset directory (its fit experiments) instead of the case study")
+    p.add_argument("--model", default=None, help="(with --dataset) a ModelSpec JSON file or a built-in model name")
+    p.add_argument("--config", default=None, help="(with --dataset) a study.json: its noise model (default Table II)")
     p.add_argument("--nsim", type=int, default=None, help="screening budget N_sim (M3–M6)")
     p.add_argument("--nref", type=int, default=None, help="multi-start count N_ref")
     p.add_argument("--budget", type=int, default=None, help="cap on the total N_eval (matched comparisons)")
     p.add_argument("--solver", choices=["least_squares", "gradient"], default=None)
-    p.add_argument("--m-id", choices=["table3", "computed"], default="table3")
+    p.add_argument("--m-id", choices=["table3", "computed"], default=None,
+                   help="M_id: Table III (the case study's default) or computed (a dataset's default and only choice)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--json", action="store_true")
     return p
