@@ -44,6 +44,7 @@ class MethodConfig:
     budget: int | None = None  # total N_eval cap (None: the paper's fixed settings)
     margin: float = 0.0
     min_log10_width: float = 0.0
+    x_scale: float | str = 1.0  # the local solver's variable scaling in log10 ("jac": scipy's, before issue 15)
 
     def __post_init__(self) -> None:
         if self.tightening not in (None, "joint", "ig"):
@@ -52,6 +53,8 @@ class MethodConfig:
             raise ValueError("refinement must be 'multistart' or 'ga'")
         if self.tightening is not None and self.n_sim < 1:
             raise ValueError("bound tightening needs n_sim ≥ 1")
+        if not (self.x_scale == "jac" or (isinstance(self.x_scale, int | float) and self.x_scale > 0)):
+            raise ValueError("x_scale must be 'jac' or a positive number")
         for name in ("n_best", "n_ref", "n_pop", "n_gen", "max_nfev"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be ≥ 1")
@@ -172,7 +175,9 @@ def identify(
     budget = None if cfg.budget is None else max(cfg.budget - n_screen, 0)
     if cfg.refinement == "multistart":
         starts = lhs_starts(cfg.n_ref, lo, hi, rng)
-        ref = multistart(problem, starts, lo, hi, solver=cfg.solver, max_nfev=cfg.max_nfev, budget=budget)
+        ref = multistart(
+            problem, starts, lo, hi, solver=cfg.solver, max_nfev=cfg.max_nfev, budget=budget, x_scale=cfg.x_scale
+        )
     else:
         ref = ga_hybrid(
             problem,
@@ -184,6 +189,7 @@ def identify(
             solver=cfg.solver,
             max_nfev=cfg.max_nfev,
             budget=budget,
+            x_scale=cfg.x_scale,
         )
     screen_best = history[0][1] if history else float("inf")
     history += [(n_screen + n, min(phi, screen_best)) for n, phi in ref.history]

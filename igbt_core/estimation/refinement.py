@@ -108,8 +108,15 @@ def local_refine(
     solver: str = "least_squares",
     max_nfev: int = 200,
     tol: float = 1e-8,
+    x_scale: float | str = "jac",
 ) -> LocalRun:
-    """One local run from ``x0`` (log10) within [lower, upper] (log10)."""
+    """One local run from ``x0`` (log10) within [lower, upper] (log10).
+
+    ``x_scale`` is the TRF's variable scaling: ``"jac"`` (scipy's column norms of the Jacobian) or
+    a number (every log10 θ on one scale: the variables are already decades). On the case study
+    ``1.0`` converges to the same Φ in fewer evaluations: with ``"jac"`` the near-non-identifiable
+    product parameters get tiny column norms and the trust region crawls along their ridge
+    (docs/benchmarks.md, ``igbt bench reproduce``)."""
     lo, hi = np.asarray(lower, float), np.asarray(upper, float)
     width = hi - lo
     fixed = width <= 0
@@ -156,7 +163,7 @@ def local_refine(
                 jac=jac,
                 bounds=(lo_eff, hi_eff),
                 method="trf",
-                x_scale="jac",
+                x_scale=x_scale,
                 xtol=tol,
                 ftol=tol,
                 gtol=tol,
@@ -212,6 +219,7 @@ def multistart(
     max_nfev: int = 200,
     budget: int | None = None,
     tracker: Tracker | None = None,
+    x_scale: float | str = "jac",
 ) -> RefinementResult:
     """Local runs from each row of ``starts`` (log10), best kept (M1, M3, M5)."""
     t0 = time.perf_counter()
@@ -220,7 +228,7 @@ def multistart(
     for x0 in np.atleast_2d(starts):
         if tracker.remaining() <= 0:
             break
-        runs.append(local_refine(problem, x0, lower, upper, tracker, solver=solver, max_nfev=max_nfev))
+        runs.append(local_refine(problem, x0, lower, upper, tracker, solver=solver, max_nfev=max_nfev, x_scale=x_scale))
     best = min(runs, key=lambda r: r.phi) if runs else None
     x = best.x if best is not None else np.asarray(starts)[0]
     return RefinementResult(
@@ -250,6 +258,7 @@ def ga_hybrid(
     solver: str = "least_squares",
     max_nfev: int = 200,
     budget: int | None = None,
+    x_scale: float | str = "jac",
 ) -> RefinementResult:
     """Population search over [lower, upper] (log10), then local refinement of the best (M2, M4, M6).
 
@@ -289,7 +298,7 @@ def ga_hybrid(
         atol=0.0,
     )
     start = tracker.best_x if tracker.best_x is not None else init[0]
-    run = local_refine(problem, start, lo, hi, tracker, solver=solver, max_nfev=max_nfev)
+    run = local_refine(problem, start, lo, hi, tracker, solver=solver, max_nfev=max_nfev, x_scale=x_scale)
     best_x, best_phi = (run.x, run.phi) if run.phi <= tracker.best_phi else (tracker.best_x, tracker.best_phi)
     return RefinementResult(
         x=np.asarray(best_x),

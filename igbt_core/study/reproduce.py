@@ -77,6 +77,7 @@ from igbt_core.study.reproduce_tasks import (
     build_tasks,
     compress_runs,
     context_spec,
+    longest_first,
     m_id_matrix,
     matched_config,
     read_records,
@@ -132,12 +133,16 @@ class ReproduceOptions:
     optimum_path: str | Path | None = None
     figures: bool = True
     compress: bool = False
+    solver: Mapping[str, Any] | None = None
+    order: str = "longest_first"
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "methods", tuple(m.upper() for m in self.methods))
         object.__setattr__(self, "budgets", tuple(int(b) for b in self.budgets))
         for m in self.methods:
-            preset(m)  # validates the name
+            preset(m, **dict(self.solver or {}))  # validates the name and the solver overrides
+        if self.order not in ("longest_first", "submitted"):
+            raise ValueError("order must be 'longest_first' or 'submitted'")
 
     @property
     def heads(self) -> dict[str, str]:
@@ -214,6 +219,7 @@ def plan_tasks(opts: ReproduceOptions) -> list[Task]:
         budgets=opts.budgets,
         settings=opts.settings,
         headline=opts.headline,
+        solver=opts.solver,
     )
 
 
@@ -249,8 +255,9 @@ def run_pending(
     if not todo:
         return execution
     # one numba thread per task: ``workers`` cores in all (in process: a parallel region over the
-    # experiments is much slower on a busy machine)
-    items = [TaskItem(spec, t, threads=1) for t in todo]
+    # experiments is much slower on a busy machine); the longest tasks first (``opts.order``)
+    ordered = longest_first(todo) if opts.order == "longest_first" else list(todo)
+    items = [TaskItem(spec, t, threads=1) for t in ordered]
     report = ExecutionReport(backend="dask")
     pool: dict[str, Any] = {}
     if not dask and not serial:
@@ -395,6 +402,9 @@ def reproduce(
     method (small test configurations). θ^pseudo and Φ* come from ``pseudo_true_path`` /
     ``optimum_path`` (default ``docs/results/{pseudo_true,noisy_optimum}.json``; computed if
     absent). ``compress`` gzips the records at the end (``runs.jsonl.gz``, :func:`compress_runs`).
+    ``solver`` overrides local-solver fields of every task (``{"x_scale": "jac"}``: the solver before
+    issue 15); ``order`` "longest_first" (default: the tasks of largest expected cost start first)
+    or "submitted" (the order of :func:`plan_tasks`). Neither changes which tasks run or their keys.
     Returns a JSON-able summary (task counts, wall time, Φ*, table4, files).
     """
     t_start = time.perf_counter()

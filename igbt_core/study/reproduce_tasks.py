@@ -49,6 +49,8 @@ __all__ = [
     "setting_value",
     "matched_config",
     "build_tasks",
+    "expected_cost",
+    "longest_first",
     "m_id_matrix",
     "context_spec",
     "worker_context",
@@ -130,8 +132,13 @@ def build_tasks(
     budgets: Sequence[int] = MATCHED_BUDGETS,
     settings: Mapping[str, Sequence[Mapping[str, int]]] | None = None,
     headline: Mapping[str, Mapping[str, int]] | None = None,
+    solver: Mapping[str, Any] | None = None,
 ) -> list[Task]:
-    """All tasks: per method its grid settings (or only the headline one), then the budgets."""
+    """All tasks: per method its grid settings (or only the headline one), then the budgets.
+
+    ``solver`` overrides local-solver fields of every task's :class:`MethodConfig` (e.g.
+    ``{"x_scale": "jac"}``, the setting before issue 15, for a baseline); it is not part of the
+    setting label, so the records of both share their keys."""
     grids = {**GRIDS, **(settings or {})}
     heads = {**HEADLINE, **(headline or {})}
     tasks: list[Task] = []
@@ -147,7 +154,32 @@ def build_tasks(
             for b in budgets:
                 cfg = matched_config(m, int(b))
                 tasks += [Task(m, f"budget={int(b)}", "matched", seed0 + k, cfg) for k in range(runs)]
+    if solver:
+        tasks = [replace(t, config=replace(t.config, **dict(solver))) for t in tasks]
     return tasks
+
+
+#: relative cost of one forward-sensitivity simulation against a state-only one (measured on the
+#: case study: ≈ 2.0 ms vs 0.3 ms) and the evaluations of one converged local run (≈ 50)
+_SENSITIVITY_COST = 7.0
+_LOCAL_RUN_EVALUATIONS = 50
+
+
+def expected_cost(config: MethodConfig) -> float:
+    """A task's rough cost in state-only simulations, to order tasks (not a measurement)."""
+    local = _LOCAL_RUN_EVALUATIONS * _SENSITIVITY_COST
+    if config.refinement == "multistart":
+        cost = config.n_sim + config.n_ref * local
+        if config.budget is not None:
+            cost = min(cost, config.n_sim + (config.budget - config.n_sim) * _SENSITIVITY_COST)
+        return float(cost)
+    return float(config.n_sim + config.n_pop * config.n_gen + local)
+
+
+def longest_first(tasks: Sequence[Task]) -> list[Task]:
+    """``tasks`` by decreasing :func:`expected_cost` (stable): the longest start first, so no
+    long task is left for the end of a run while the other workers idle."""
+    return sorted(tasks, key=lambda t: -expected_cost(t.config))
 
 
 def m_id_matrix(source: str = "table3") -> np.ndarray:

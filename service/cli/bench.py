@@ -1,5 +1,5 @@
-"""``igbt bench {simulate,service,improve,scaling,design,calibration,cli,waiting}``: figures with a baseline
-measured in the same run."""
+"""``igbt bench {simulate,service,improve,scaling,reproduce,design,calibration,cli,waiting,scale}``: figures
+with a baseline measured in the same run."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ import sys
 from collections.abc import Callable
 from typing import Any
 
-from service.cli._common import Command, print_result
+from service.cli._common import Command, print_result, require
 
 __all__ = ["COMMAND"]
 
@@ -87,7 +87,58 @@ def _human_scaling(d: dict[str, Any]) -> str:
 def _scaling(args: argparse.Namespace) -> tuple[dict[str, Any], Callable[[dict[str, Any]], str]]:
     from igbt_core.benchmarks.scaling import bench_scaling
 
-    return bench_scaling(runs=args.runs, repeats=args.repeats), _human_scaling
+    return bench_scaling(runs=args.runs or 20, repeats=args.repeats), _human_scaling
+
+
+# ----------------------------------------------------------------------------- reproduce
+def _human_reproduce(d: dict[str, Any]) -> str:
+    def row(name: str, v: dict[str, Any]) -> str:
+        return (f"  {name:<9} {v['tasks']} tasks  wall {v['wall_seconds']:7.1f} s  CPU {v['cpu_seconds']:7.1f} s"
+                f"  N_eval {v['n_eval_sum']}  → 100-run grid ≈ {v['extrapolated_grid_wall_seconds'] / 60:5.1f} min")
+
+    lines = [f"igbt reproduce sample: {d['runs']} runs of every grid setting on {d['workers']} workers"
+             f" ({d['cores']} cores):", row("current", d["current"])]
+    if "baseline" in d:
+        lines += [row("baseline", d["baseline"]),
+                  f"  speedup wall {d['speedup_wall']:.2f}×, CPU {d['speedup_cpu']:.2f}×, extrapolated grid"
+                  f" {d['speedup_extrapolated']:.2f}×; N_eval current/baseline {d['n_eval_ratio']:.2f}"]
+        for m, c in d["same_results"].items():
+            lines.append(f"  {m}: Φ current vs baseline median {c['objective_relative_difference_median']:+.1e},"
+                         f" worst {c['objective_relative_difference_max']:+.1e}; reach Φ*"
+                         f" {100 * c['success_current']:.0f} % vs {100 * c['success_baseline']:.0f} %")
+    lines.append(f"load average before {d['load_average_before'][0]:.1f}, after {d['load_average_after'][0]:.1f}")
+    return "\n".join(lines)
+
+
+def _reproduce(args: argparse.Namespace) -> tuple[dict[str, Any], Callable[[dict[str, Any]], str]]:
+    from igbt_core.benchmarks.reproduce import bench_reproduce
+    runs = 10 if args.runs is None else args.runs
+    require(1 <= runs <= 100, "runs", f"must be between 1 and 100 (got {runs})")
+    require(1 <= args.workers <= 64, "workers", f"must be between 1 and 64 (got {args.workers})")
+    say = (lambda m: print(f"# {m}", file=sys.stderr)) if not args.json else None
+    data = bench_reproduce(runs=runs, workers=args.workers, baseline=not args.no_baseline, progress=say)
+    return data, _human_reproduce
+
+
+# ----------------------------------------------------------------------------- compile
+def _human_compile(d: dict[str, Any]) -> str:
+    def row(name: str, r: dict[str, Any]) -> str:
+        return (f"  {name:<8} ({r['backend']:<5}) screening can start {r['states_ready_seconds']:6.2f} s,"
+                f" sensitivities ready {r['ready_seconds']:6.2f} s,"
+                f" cached in a fresh process {r['cached_seconds']:.3f} s")
+
+    lines = [f"new model variant, median of {d['repeats']} (load {d['load_average_1min']:.1f}):", row("current", d)]
+    if "baseline" in d:
+        lines += [row("baseline", d["baseline"]),
+                  f"  speedup  {d['speedup_ready']:.1f} × ready, {d['speedup_states_ready']:.1f} × screening can start;"
+                  f" target ready ≤ {d['target_ready_seconds']:g} s"]
+    return "\n".join(lines)
+
+
+def _compile(args: argparse.Namespace) -> tuple[dict[str, Any], Callable[[dict[str, Any]], str]]:
+    from igbt_core.benchmarks.compile import bench_compile
+
+    return bench_compile(repeats=args.repeats), _human_compile
 
 
 # ----------------------------------------------------------------------------- improve
@@ -216,7 +267,9 @@ _BENCHMARKS: dict[str, Callable[[argparse.Namespace], tuple[dict[str, Any], Call
     "simulate": _simulate,
     "service": _service,
     "improve": _improve,
+    "compile": _compile,
     "scaling": _scaling,
+    "reproduce": _reproduce,
     "design": _design,
     "calibration": _calibration,
     "cli": _cli,
@@ -230,7 +283,11 @@ def add_parser(sub: Any) -> argparse.ArgumentParser:
         "bench", help="benchmarks (figures with a baseline measured in the same run)"
     )
     p.add_argument("what", choices=list(_BENCHMARKS))
-    p.add_argument("--runs", type=int, default=20, help="(scaling) Monte-Carlo runs per configuration")
+    p.add_argument("--runs", type=int, default=None,
+                   help="(scaling) Monte-Carlo runs per configuration, default 20; (reproduce) runs per grid setting,"
+                        " default 10")
+    p.add_argument("--workers", type=int, default=2, help="(reproduce) worker processes")
+    p.add_argument("--no-baseline", action="store_true", help="(reproduce) skip the baseline settings")
     p.add_argument("--clients", type=int, default=50, help="(service) concurrent ingest clients")
     p.add_argument("--requests", type=int, default=20, help="(service) posts per ingest client")
     p.add_argument("--cold-points", type=int, default=8, help="(service) points re-identified cold")
