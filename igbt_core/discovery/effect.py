@@ -148,7 +148,7 @@ class Effect:
                 raise SpecError("must be a finite number", field=f"options.{key}")
             if key != "initial" and v <= 0:
                 raise SpecError("must be positive", field=f"options.{key}")
-        for key in ("name", "substrate", "biomass", "product", "growth_rate", "state"):
+        for key in ("name", "substrate", "biomass", "product", "growth_rate", "state", "rate"):
             v = out.get(key)
             if v is not None and not isinstance(v, str):
                 raise SpecError("must be a name (string)", field=f"options.{key}")

@@ -20,7 +20,16 @@ lag                         growth rate  r  →  r · a,  a' = (1 − a)/τ_lag,
 maintenance                 substrate    S' →  S' − m_s·X·c_S/(c_S + ε)   (Pirt, guarded)
 death                       biomass      X' →  X' − k_d·X
 growth_associated_product   product      P' →  P' + α·r_X·X   (Luedeking–Piret α-term)
+sequential_uptake           compound     Z' →  Z' − q_Z·X·c_Z/(K_Z + c_Z)·K_RZ/(K_RZ + c_S)
+inhibition_by               compound     r  →  r · K_IZ/(K_IZ + c_Z)   (on the growth rate)
 ==========================  ===========  ==================================================
+
+The last two act on a *compound* ``Z`` the model carries but no kinetics act on
+(:func:`~igbt_core.discovery.structure.inert_states`: its derivative has neither the biomass nor a
+parameter, e.g. ``Z' = 0``): ``sequential_uptake`` makes it a second substrate, consumed by the
+biomass and repressed by the first substrate ``S`` (glucose before xylose); ``inhibition_by``
+lets it inhibit a rate (furfural, acetate). Their target is the compound's state, the rate of
+``inhibition_by`` is ``options.rate`` (default: the biomass's one growth rate).
 
 The structural analysis lives in :mod:`~igbt_core.discovery.structure`, the spec-editing helpers in
 :mod:`~igbt_core.discovery.spec_edit`, the :class:`Effect` object in :mod:`~igbt_core.discovery.effect`.
@@ -65,7 +74,9 @@ from igbt_core.discovery.structure import (
     choose_product,
     concentration,
     growth_pairs,
+    inert_states,
     inhibition_factors,
+    kinetic_rates,
     pick,
     product_states,
     substrate_states,
@@ -92,6 +103,8 @@ _NEW: dict[str, tuple[str, float, float, str, str, str]] = {
     "maintenance": ("m_s{s}", 1e-6, 1.0, "lower", "g_{u}/(g_X h)", "maintenance coefficient on {t} (Pirt)"),
     "death": ("k_d{s}", 1e-6, 1.0, "lower", "1/h", "specific death (lysis) rate of {t}"),
     "growth_associated_product": ("alpha_{s}", 1e-6, 10.0, "lower", "g_{u}/g_X", "growth-associated yield of {t}"),
+    "sequential_uptake": ("q_{s}", 1e-6, 10.0, "lower", "g_{u}/(g_X h)", "maximum specific uptake rate of {t}"),
+    "inhibition_by": ("K_I{s}", 1e-3, 1e5, "upper", "g/L", "inhibition constant of {t} (non-competitive)"),
 }
 
 
@@ -258,6 +271,86 @@ def _growth_associated(spec: ModelSpec, target: str, opts: dict[str, Any]) -> Mo
     return with_changes(spec, derivatives={target: f"{spec.derivatives[target]} + {p.name}*{r}*{x}"}, parameters=[p])
 
 
+def _compound(spec: ModelSpec, target: str, biomass: str) -> None:
+    if target not in inert_states(spec, biomass):
+        raise SpecError(
+            f"not a compound the model carries unconsumed (its derivative has the biomass {biomass} or a parameter)",
+            field=f"derivatives.{target}", token=target,
+        )
+
+
+def _extra_parameter(spec: ModelSpec, taken: set[str], base: str, bounds: tuple[float, float], unit: str,
+                     description: str) -> Parameter:
+    name = unique_name(spec, base, taken)
+    taken.add(name)
+    return Parameter(name, bounds[0], bounds[1], unit, "log10", None, description)
+
+
+def _sequential_uptake(spec: ModelSpec, target: str, opts: dict[str, Any]) -> ModelSpec:
+    """Z' → Z' − q·X·c_Z/(K_Z + c_Z)·K_R/(K_R + c_S): the biomass takes up a second substrate Z,
+    repressed by its first substrate S; neutral q at its lower bound (K_Z, K_R then do nothing)."""
+    x = choose_biomass(spec, opts)
+    _compound(spec, target, x)
+    s = pick(opts, "substrate", _growth_substrates(spec, x), f"substrate of the growth of {x}")
+    if s not in substrate_states(spec, x):
+        raise SpecError(f"not a substrate consumed by {x}", field="options.substrate", token=s)
+    q = _parameter(spec, opts, "sequential_uptake", target)
+    taken = {q.name}
+    cz, cs = concentration(spec, target), concentration(spec, s)
+    kz = _extra_parameter(spec, taken, f"K_{target_suffix(target)}", (1e-2, 1e3), "g/L",
+                          f"Monod constant of the uptake of {target}")
+    kr = _extra_parameter(spec, taken, f"K_R{target_suffix(target)}", (1e-3, 1e3), "g/L",
+                          f"repression of the uptake of {target} by {s} (K_R/(K_R + c_{s}))")
+    term = f"{q.name}*{x}*{cz}/({kz.name} + {cz})*{kr.name}/({kr.name} + {cs})"
+    before = spec.derivatives[target]
+    new = f"-{term}" if parse_raw(spec, before, f"derivatives.{target}") == 0 else f"{before} - {term}"
+    return with_changes(spec, derivatives={target: new}, parameters=[q, kz, kr])
+
+
+def _growth_substrates(spec: ModelSpec, biomass: str) -> list[str]:
+    """The substrates of ``biomass`` whose balance has one of its growth rates (glucose, not a
+    second substrate taken up by ``sequential_uptake``); all its substrates if none has."""
+    growth = {sp.Symbol(r, real=True) for r, b in growth_pairs(spec) if b == biomass}
+    subs = substrate_states(spec, biomass)
+    direct = [s for s in subs if parse_raw(spec, spec.derivatives[s], f"derivatives.{s}").free_symbols & growth]
+    return direct or subs
+
+
+def _sequential_uptake_start(
+    base: ModelSpec, ext: ModelSpec, target: str, est: Mapping[str, float], typical: Mapping[str, float]
+) -> dict[str, float]:
+    """K_Z at the compound's typical concentration, K_R a tenth of the first substrate's (repressed
+    while it is plentiful); q stays neutral."""
+    new = [p.name for p in ext.parameters if p.name not in base.parameter_names]
+    try:
+        x = choose_biomass(base, {})
+        s = pick({}, "substrate", _growth_substrates(base, x), "substrate")
+    except SpecError:  # options chose them: no typical values to start from
+        return {}
+    out = {}
+    for name, state, scale in ((new[1], target, 1.0), (new[2], s, 0.1)):
+        v = typical.get(state)
+        if v is not None and math.isfinite(v) and v > 0:
+            out[name] = scale * v
+    return out
+
+
+def _inhibition_by(spec: ModelSpec, target: str, opts: dict[str, Any]) -> ModelSpec:
+    """r → r·K_I/(K_I + c_Z) for a compound Z the model carries (furfural, acetate); neutral K_I at
+    its upper bound. ``options.rate``: the inhibited rate (default the biomass's growth rate)."""
+    x = choose_biomass(spec, opts)
+    _compound(spec, target, x)
+    r = pick(opts, "rate", [g for g, b in growth_pairs(spec) if b == x], f"growth rate of {x}")
+    if r not in kinetic_rates(spec):
+        raise SpecError("not a kinetic rate of the model", field="options.rate", token=r)
+    cz = concentration(spec, target, r)
+    zsym = parse_raw(spec, cz, "options.rate")
+    if isinstance(zsym, sp.Symbol) and zsym in inhibition_factors(check_rate(spec, r), spec):
+        raise SpecError(f"already inhibited non-competitively by {target}", field=f"rates.{r}", token=r)
+    p = _parameter(spec, opts, "inhibition_by", target)
+    return with_changes(spec, rates=times_factor(spec, r, f"{p.name}/({p.name} + {cz})"), parameters=[p])
+
+
 # fmt: off
 _REGISTRY: tuple[tuple[str, str, str, str, str, bool, ApplyFn, dict[str, Any], StartFn | None], ...] = (
     ("haldane", "Haldane substrate inhibition", "High substrate concentrations inhibit the rate (Haldane/Andrews).",
@@ -280,6 +373,13 @@ _REGISTRY: tuple[tuple[str, str, str, str, str, bool, ApplyFn, dict[str, Any], S
     ("growth_associated_product", "growth-associated product formation (Luedeking-Piret)",
      "Product is also formed in proportion to growth.", "P' -> P' + alpha*r_X*X", "derivative", True,
      _growth_associated, {"biomass": None, "growth_rate": None}, None),
+    ("sequential_uptake", "sequential uptake of a second substrate",
+     "The biomass also takes up a compound the model leaves unconsumed (xylose), repressed by its first "
+     "substrate (glucose): diauxie.", "Z' -> Z' - q*X*c_Z/(K_Z + c_Z)*K_R/(K_R + c_S)", "derivative", True,
+     _sequential_uptake, {"biomass": None, "substrate": None}, _sequential_uptake_start),
+    ("inhibition_by", "inhibition by a compound",
+     "A compound the model carries (furfural, acetate) slows a rate hyperbolically.", "r -> r*K_I/(K_I + c_Z)",
+     "derivative", True, _inhibition_by, {"biomass": None, "rate": None}, None),
 )
 
 

@@ -31,6 +31,7 @@ __all__ = [
     "generic_point",
     "growth_pairs",
     "growth_rates",
+    "inert_states",
     "inhibition_factors",
     "kinetic_rates",
     "monod_factors",
@@ -40,6 +41,7 @@ __all__ = [
     "substituted",
     "substrate_states",
     "symbol_or_expression",
+    "volume_states",
 ]
 
 
@@ -124,6 +126,32 @@ def product_states(spec: ModelSpec, biomass: str) -> list[str]:
         if _sign_at_points(sp.diff(d, xs), spec) > 0:
             out.append(s)
     return out
+
+
+def volume_states(spec: ModelSpec) -> list[str]:
+    """States that divide another state in a rate or an output (``V`` in ``c_S = m_S/V``)."""
+    states = set(spec.state_names)
+    state_symbols = {sp.Symbol(s, real=True) for s in states}
+    texts = [(f"rates.{r}", t) for r, t in spec.rates.items()] + [(f"outputs.{o}", t) for o, t in spec.outputs.items()]
+    out = []
+    for where, text in texts:
+        num, den = sp.fraction(sp.together(parse_raw(spec, text, where)))
+        if isinstance(den, sp.Symbol) and den.name in states and num.free_symbols & state_symbols:
+            out.append(den.name)
+    return list(dict.fromkeys(out))
+
+
+def inert_states(spec: ModelSpec, biomass: str) -> list[str]:
+    """Compounds the model carries but no kinetics act on: states other than the biomass and the
+    volumes whose derivative has neither the biomass nor a parameter in it (``0``, or a feed term)
+    — a second sugar the model does not consume, an inhibitor it only carries along."""
+    _, derivs = substituted(spec)
+    params = {sp.Symbol(p, real=True) for p in spec.parameter_names}
+    xs, volumes = sp.Symbol(biomass, real=True), set(volume_states(spec))
+    return [
+        s for s, d in derivs.items()
+        if s != biomass and s not in volumes and not d.has(xs) and not d.free_symbols & params
+    ]
 
 
 def roles(spec: ModelSpec) -> dict[str, list[str]]:

@@ -6,6 +6,7 @@ import math
 import numpy as np
 import pytest
 import sympy as sp
+from scipy.integrate import solve_ivp
 
 from igbt_core.discovery import (
     EFFECTS,
@@ -17,7 +18,7 @@ from igbt_core.discovery import (
 )
 from igbt_core.estimation.noise import NoiseModel
 from igbt_core.models import ModelSpec, Parameter, SpecError, State, fedbatch, fedbatch_haldane
-from igbt_core.simulate import Experiment, simulate
+from igbt_core.simulate import Experiment, SimOptions, simulate
 from igbt_core.simulate.initial_states import extend_experiments
 from igbt_core.study.casestudy import case_study, experiments
 
@@ -31,6 +32,8 @@ EXPECTED_TARGETS = {
     "maintenance": ["m_S"],
     "death": ["m_X"],
     "growth_associated_product": ["m_P"],
+    "sequential_uptake": [],  # the case study carries no unconsumed compound (V is its volume)
+    "inhibition_by": [],
 }
 
 
@@ -270,3 +273,109 @@ def test_a_new_parameter_s_unit_names_the_model_s_own_states():
     assert (alpha.name, alpha.unit) == ("alpha_E", "g_E/g_X")
     assert (m_s.name, m_s.unit) == ("m_sG", "g_G/(g_X h)")
     assert apply_effect(fedbatch(), "growth_associated_product", "m_P").parameters[-1].unit == "g_P/g_X"
+
+
+# --- effects real data ask for (issue 17): a second substrate, inhibition by a carried compound ---
+
+def _diauxie_model() -> ModelSpec:
+    """Monod growth on glucose; xylose and furfural carried along unconsumed (the HPLC example's shape)."""
+    return ModelSpec.from_json({
+        "name": "diauxie",
+        "states": ["X", "Glc", "Xyl", "E", "Fur"],
+        "parameters": [{"name": "mu_max", "lower": 0.01, "upper": 2.0}, {"name": "K_S", "lower": 0.01, "upper": 100.0},
+                       {"name": "Y_XS", "lower": 0.01, "upper": 10.0}, {"name": "Y_EX", "lower": 0.01, "upper": 100.0}],
+        "rates": {"mu": "mu_max*Glc/(K_S + Glc)"},
+        "derivatives": {"X": "mu*X", "Glc": "-mu*X/Y_XS", "Xyl": "0", "E": "Y_EX*mu*X", "Fur": "0"},
+        "outputs": {"glucose": "Glc", "xylose": "Xyl", "ethanol": "E", "furfural": "Fur"},
+    }).validate()
+
+
+_DIAUXIE_THETA = {"mu_max": 0.3, "K_S": 1.0, "Y_XS": 0.1, "Y_EX": 4.5}
+_DIAUXIE_X0 = {"X": 0.5, "Glc": 40.0, "Xyl": 20.0, "E": 0.0, "Fur": 0.5}
+
+
+def test_the_new_effects_find_the_unconsumed_compounds_as_targets():
+    spec = _diauxie_model()
+    assert EFFECTS["sequential_uptake"].targets(spec) == ["Xyl", "Fur"]  # not X, Glc (consumed), E (a product)
+    assert EFFECTS["inhibition_by"].targets(spec) == ["Xyl", "Fur"]
+    after = EFFECTS["sequential_uptake"].apply(spec, "Xyl")
+    assert EFFECTS["sequential_uptake"].targets(after) == ["Fur"]  # xylose is consumed now
+    assert EFFECTS["inhibition_by"].targets(EFFECTS["inhibition_by"].apply(after, "Fur")) == []
+
+
+def test_sequential_uptake_adds_glucose_repressed_xylose_consumption():
+    spec = EFFECTS["sequential_uptake"].apply(_diauxie_model(), "Xyl")
+    assert spec.effects == ("sequential_uptake(Xyl)",)
+    q, kz, kr = spec.parameters[-3:]
+    assert (q.name, kz.name, kr.name) == ("q_Xyl", "K_Xyl", "K_RXyl")
+    assert q.nominal == q.lower and q.upper / q.lower >= 1e3 and kz.upper / kz.lower >= 1e3
+    sym = dict(zip(spec.state_names, spec.to_symbolic().rhs, strict=True))
+    X, G, Z, qs, K, KR = sp.symbols("X Glc Xyl q_Xyl K_Xyl K_RXyl", real=True)
+    assert sp.simplify(sym["Xyl"] + qs * X * Z / (K + Z) * KR / (KR + G)) == 0
+    assert roles(spec)["substrates"] == ["Glc", "Xyl"]
+    with pytest.raises(SpecError) as err:
+        apply_effect(spec, "sequential_uptake", "Xyl")
+    assert err.value.field == "derivatives.Xyl"  # already consumed
+    with pytest.raises(SpecError) as err:
+        apply_effect(_diauxie_model(), "sequential_uptake", "Xyl", {"substrate": "Fur"})
+    assert err.value.field == "options.substrate"
+
+
+def test_sequential_uptake_after_glucose_matches_the_analytic_solution():
+    """No glucose: X is constant and Z' = −q·X·Z/(K + Z)·K_R/K_R, so K·ln(Z/Z0) + Z − Z0 = −q·X·t."""
+    spec = EFFECTS["sequential_uptake"].apply(_diauxie_model(), "Xyl")
+    theta = np.array([*_DIAUXIE_THETA.values(), 0.2, 5.0, 1.0])
+    t = np.linspace(1.0, 12.0, 12)
+    x0 = {**_DIAUXIE_X0, "Glc": 0.0}
+    res = simulate(spec, theta, [Experiment("e", x0, 12.0, tuple(t))], options=SimOptions(rtol=1e-10, atol=1e-12))
+    z = res.y[0, 0, :, spec.output_names.index("xylose")]
+    lhs = 5.0 * np.log(z / 20.0) + z - 20.0
+    np.testing.assert_allclose(lhs, -0.2 * 0.5 * t, rtol=1e-7)
+
+
+def test_both_new_effects_match_a_scipy_reference_and_are_nested():
+    base = _diauxie_model()
+    spec = EFFECTS["inhibition_by"].apply(EFFECTS["sequential_uptake"].apply(base, "Xyl"), "Fur")
+    assert spec.effects == ("sequential_uptake(Xyl)", "inhibition_by(Fur)")
+    assert spec.parameters[-1].name == "K_IFur" and spec.parameters[-1].nominal == spec.parameters[-1].upper
+    mu_max, K_S, Y_XS, Y_EX = _DIAUXIE_THETA.values()
+    q, K, KR, KI = 0.15, 3.0, 0.5, 0.8
+
+    def rhs(_t, y):
+        X, G, Z, _E, F = y
+        mu = mu_max * G / (K_S + G) * KI / (KI + F)
+        up = q * X * Z / (K + Z) * KR / (KR + G)
+        return [mu * X, -mu * X / Y_XS, -up, Y_EX * mu * X, 0.0]
+
+    t = np.linspace(2.0, 40.0, 20)
+    ref = solve_ivp(rhs, (0.0, 40.0), list(_DIAUXIE_X0.values()), t_eval=t, method="Radau", rtol=1e-11, atol=1e-12)
+    exp = Experiment("e", _DIAUXIE_X0, 40.0, tuple(t))
+    res = simulate(spec, np.array([mu_max, K_S, Y_XS, Y_EX, q, K, KR, KI]), [exp],
+                   options=SimOptions(rtol=1e-10, atol=1e-12))
+    order = [spec.state_names.index(s) for s in ("X", "Glc", "Xyl", "E", "Fur")]
+    np.testing.assert_allclose(res.x[0, 0][:, order], ref.y.T, rtol=1e-6, atol=1e-8)
+    # nested: at the neutral values (q at its lower bound, K_I at its upper) the base trajectories come back
+    y0 = simulate(base, np.array(list(_DIAUXIE_THETA.values())), [exp]).y[0, 0]
+    neutral = [p.nominal if p.nominal is not None else math.sqrt(p.lower * p.upper) for p in spec.parameters[4:]]
+    y1 = simulate(spec, np.array([*_DIAUXIE_THETA.values(), *neutral]), [exp]).y[0, 0]
+    sigma = 0.03 * np.abs(y0) + 0.01
+    assert np.max(np.abs(y1 - y0) / sigma) < 0.01
+    assert EFFECTS["sequential_uptake"].is_nested(base, spec) and EFFECTS["inhibition_by"].nested
+
+
+@pytest.mark.parametrize(
+    ("effect", "target", "options", "field"),
+    [
+        ("sequential_uptake", "Glc", None, "derivatives.Glc"),  # already the growth substrate
+        ("sequential_uptake", "E", None, "derivatives.E"),  # a product
+        ("sequential_uptake", "X", None, "derivatives.X"),
+        ("sequential_uptake", "mu", None, "target"),
+        ("inhibition_by", "Fur", {"rate": "nope"}, "options.rate"),
+        ("inhibition_by", "Glc", None, "derivatives.Glc"),
+        ("inhibition_by", "Fur", {"rate": 3}, "options.rate"),
+    ],
+)
+def test_bad_targets_of_the_new_effects_name_the_field(effect, target, options, field):
+    with pytest.raises(SpecError) as err:
+        apply_effect(_diauxie_model(), effect, target, options)
+    assert err.value.field == field
