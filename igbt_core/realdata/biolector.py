@@ -4,7 +4,8 @@
 *S. cerevisiae* strains × eight replicate wells of a RoboLector, an exponential glucose feed from
 the end of the batch phase for about 36 h and a reading every 6 min: the volume (µL), the
 accumulated feed (µL), biomass as light scatter (a.u.), DO % and the sample volume withdrawn
-(300 µL, one to three times per well). :func:`write_example` turns it into an igbt dataset:
+(rows C and D of the plate: 2 × 300 µL, row E: 100, 100 and 300 µL, row F: 300 µL).
+:func:`write_example` turns it into an igbt dataset:
 
 * each well is an experiment on its own feeding-time axis (h, ``t = 0`` at the feed start), its
   group is the strain (``s1`` … ``s4``), the feed ``F`` (mL/h) is the accumulated-feed series and
@@ -132,17 +133,18 @@ def _feed_series(well: Well, every: int) -> list[list[float]]:
     return [p for k, p in enumerate(points) if k == 0 or p[0] > points[k - 1][0]]
 
 
-def experiment_body(well: Well, *, role: str = "fit", feed_every: int = FEED_EVERY) -> dict[str, Any]:
-    """The ``POST /experiments`` body of one well: initial state at the feed start (substrate
-    depleted by the batch phase, biomass 1 in units of its concentration there), the
-    accumulated-feed series, the withdrawals and the strain as group."""
+def experiment_body(well: Well, *, role: str = "fit", feed_every: int = FEED_EVERY,
+                    substrate0: float = 1e-3) -> dict[str, Any]:
+    """The ``POST /experiments`` body of one well: initial state at the feed start (glucose at
+    ``substrate0`` g/L: depleted by the batch phase, an assumption; biomass 1 in units of its
+    concentration there), the accumulated-feed series, the withdrawals and the strain as group."""
     v0 = well.initial_volume_ml
     return {
         "id": well.id,
         "role": role,
         "group": well.group,
         "description": f"{well.strain}, BioLector well {well.id} (pseudobatch)",
-        "initial_state": {"S": 1e-3 * v0, "X": v0, "V": v0},
+        "initial_state": {"S": substrate0 * v0, "X": v0, "V": v0},
         "inputs": {"F": {"accumulated": _feed_series(well, feed_every)}},
         "withdrawals": [[t, v] for t, v in well.withdrawals],
         "t_end": float(well.t[-1]),
@@ -225,6 +227,9 @@ def study_json(noise: ReplicateNoise, groups: Sequence[str]) -> dict[str, Any]:
     return {
         "noise": noise.noise(),
         "per_group": {"mu_max": list(groups)},
+        # X(0) and V(0) are known by construction (the biomass unit, the measured volume); S(0) is
+        # assumed, not measured: with it unknown every parameter stays structurally identifiable
+        "identifiability": {"initial_conditions": ["X", "V"]},
         "n_sim": 200,
         "n_ref": 3,
         "seed": 0,
