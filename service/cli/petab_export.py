@@ -84,7 +84,7 @@ def _live_study(url: str, key: str) -> tuple[Any, Any, list[Any], list[Any], dic
         noise = NoiseModel.from_dict(study.config["noise"]) if "noise" in study.config else NoiseModel.case_study()
     exps = []
     for e in experiments:
-        if e.withdrawals:
+        if getattr(e, "withdrawals", None):  # a field of newer services
             raise CliError(f"experiments[{e.id}].withdrawals", "sample withdrawals are not exported "
                            "(they need SBML events)")
         body = {"id": e.id, "role": e.role, "initial_state": e.initial_state, "inputs": e.inputs,
