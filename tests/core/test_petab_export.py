@@ -323,3 +323,25 @@ def test_cli_bad_input_is_one_line_naming_it(
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and err.startswith(f"igbt petab export: error: {field}:"), err
     assert not (tmp_path / "out").exists()  # nothing written
+
+
+# ------------------------------------------------------------------------------------------ igbt's import
+def test_igbt_import_of_the_export_reproduces_igbt_objective(case: Any, tmp_path: Path) -> None:
+    """The export read back by igbt's own PEtab import (piecewise-in-time inputs included): the
+    same llh as igbt's objective on the case study and on the overlapping pulses."""
+    from igbt_core.petab import import_problem
+
+    ds, exported = case
+    imported = import_problem(exported.yaml)
+    theta = np.array([exported.nominal[p] for p in imported.parameter_ids])
+    problem = Problem(fedbatch(), ds.experiments, ds.measurements, NoiseModel.case_study(), options=TIGHT)
+    expected = _igbt_llh(problem, np.array([exported.nominal[p] for p in problem.parameter_names]))
+    assert imported.likelihood(theta).llh == pytest.approx(expected, rel=1e-6)  # measured: 4e-10 relative
+
+    spec, exps, meas, pulses_theta = _pulse_study()
+    noise = NoiseModel(a={"y": 0.05, "q": 0.0}, b={"y": 0.1, "q": 0.05})
+    imported = import_problem(export_study(tmp_path, spec, exps, meas, noise, pulses_theta).yaml)
+    igbt = Problem(spec, exps, meas, noise, options=TIGHT)
+    theta = np.array([pulses_theta[p] for p in imported.parameter_ids])
+    assert imported.likelihood(theta).llh == pytest.approx(
+        _igbt_llh(igbt, np.array([pulses_theta[p] for p in igbt.parameter_names])), rel=1e-6)
