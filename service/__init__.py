@@ -28,11 +28,13 @@ _EXPORTS: dict[str, str] = {
     "create_app": "service.main",
     "create_key": "service.admin",
     "create_study": "service.admin",
+    "create_study_from_petab": "service.petab_import",
     "run_server": "service.main",
     "run_worker": "service.worker",
 }
 
-__all__ = ["ServiceError", "Settings", "Worker", "create_app", "create_key", "create_study", "run_server", "run_worker"]
+__all__ = ["ServiceError", "Settings", "Worker", "create_app", "create_key", "create_study", "create_study_from_petab",
+           "run_server", "run_worker"]
 
 
 def __getattr__(name: str) -> Any:

@@ -95,6 +95,8 @@ def _revoke_key(args: argparse.Namespace, settings: Any) -> int:
 
 
 def _create_study(args: argparse.Namespace, settings: Any) -> int:
+    if args.petab:
+        return _create_study_from_petab(args, settings)
     raw: Any = None
     if args.config:  # parsed before the service (numba, sympy) is imported: a typo fails at once
         path = Path(args.config)
@@ -107,6 +109,22 @@ def _create_study(args: argparse.Namespace, settings: Any) -> int:
     with _database():
         study_id = create_study(settings, args.name, config)
     print_result({"study_id": study_id, "name": args.name}, args.json, lambda d: d["study_id"])
+    return 0
+
+
+def _create_study_from_petab(args: argparse.Namespace, settings: Any) -> int:
+    require(not args.config, "config", "give --petab or --config, not both")
+    require(Path(args.petab).is_file(), "petab", f"no such file: {args.petab}")
+    from service.cli.petab_import import require_petab
+
+    require_petab()
+    from service.petab_import import create_study_from_petab
+
+    with _database():
+        made = create_study_from_petab(settings, args.name, args.petab)
+    data = {"study_id": made.study_id, "name": made.name, "experiments": made.experiments,
+            "measurements": made.measurements, "revision": made.revision, "renamed": made.renamed}
+    print_result(data, args.json, lambda d: d["study_id"])
     return 0
 
 
@@ -146,6 +164,9 @@ def _add_admin(sub: Any) -> argparse.ArgumentParser:
     p.add_argument("--database", default=None)
     p.add_argument("--name", default="study", help="(create-study) study name")
     p.add_argument("--config", default=None, help="(create-study) StudyConfig JSON or a file holding it")
+    p.add_argument("--petab", default=None,
+                   help="(create-study) a PEtab problem's YAML: the study's model, noise, bounds, experiments and "
+                        "measurements (docs/petab.md)")
     p.add_argument("--study", default=None, help="(create-key) study id; (revoke-key) the key's study, if given")
     p.add_argument("--key", default=None, help="(revoke-key) the key id (k_…)")
     p.add_argument("--role", default="write", choices=["read", "write", "admin"])
