@@ -166,8 +166,9 @@ def measurement_rows(samples: Samples) -> list[list[Any]]:
 
 
 def study_json() -> dict[str, Any]:
-    """The study config (the model is ``model.json``): the noise model of the σ column."""
-    return {"noise": NOISE, "n_sim": 300, "n_ref": 5, "seed": 0}
+    """The study config (the model is ``model.json``): the noise model of the σ column, and M_id
+    with the initial conditions known (the first sample, and X(0) = 1 by the choice of unit)."""
+    return {"noise": NOISE, "n_sim": 300, "n_ref": 5, "seed": 0, "identifiability": {"initial_conditions": "known"}}
 
 
 def write_example(out: Path) -> ExampleFiles:
