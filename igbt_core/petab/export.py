@@ -7,6 +7,8 @@ What is written (docs/petab.md, "Export"):
   Their initial values are condition-table columns (masses; concentrations given in an
   experiment are converted with its volume, as igbt does).
 * **Named rates** are parameters (``constant=false``) with assignment rules, in the spec's order.
+  A rate that shares its name with an output (``c_S = m_S/V`` in ``fedbatch``) has the SBML id
+  ``<rate>__rate``: PEtab's observable ids must not shadow model entities.
 * **θ** are constant parameters; their parameter-table rows carry the prior bounds,
   ``parameterScale = log10`` (igbt estimates in log10) and the given vector as ``nominalValue``.
 * **Constants** are constant parameters with the model's defaults; a constant that an experiment
@@ -17,10 +19,10 @@ What is written (docs/petab.md, "Export"):
   term per piece, ``K`` the largest piece count over the experiments. ``u__s{k}``, ``u__e{k}``,
   ``u__v{k}`` are condition-table columns (unused pieces: 0, 0, 0). igbt's input is 0 outside its
   pieces and overlapping pieces add up; the sum reproduces that.
-* **Observables** ``obs_<output>`` with the output's formula (``observableName`` is the output).
+* **Observables** have the output's name as ``observableId`` and its formula.
 * **Noise**: ``noise="data"`` (default) is igbt's objective: σ = a·|y^M| + b evaluated at each
   measured value (or the measurement's own σ), written as the row's numeric ``noiseParameters``
-  with ``noiseFormula = noiseParameter1_obs_<output>``; then PEtab's
+  with ``noiseFormula = noiseParameter1_<output>``; then PEtab's
   ``llh = −½ Σ log(2πσ²) − ½ Φ`` with igbt's Φ exactly. ``noise="simulated"`` writes
   ``noiseFormula = b + a*abs(<the observable's formula>)``, σ at the simulated value (PEtab's usual
   form; PEtab v1's linter refuses the observable's id inside its own noise formula).
@@ -52,7 +54,7 @@ from igbt_core.simulate.experiment import Experiment, initial_state_vector
 
 __all__ = [
     "ExportedProblem", "NOISE_MODES", "PetabExportError", "export_study", "formula",
-    "observable_id", "piece_ids",
+    "observable_id", "piece_ids", "rate_id",
 ]
 
 COMPARTMENT = "igbt_compartment"
@@ -93,7 +95,12 @@ def piece_ids(name: str, k: int) -> tuple[str, str, str]:
 
 
 def observable_id(output: str) -> str:
-    return f"obs_{output}"
+    return output
+
+
+def rate_id(spec: ModelSpec, rate: str) -> str:
+    """The SBML id of a named rate: its name, or ``<rate>__rate`` where an output has that name."""
+    return f"{rate}__rate" if rate in spec.outputs else rate
 
 
 # ------------------------------------------------------------------------------------------ formulas
@@ -145,7 +152,7 @@ def formula(expr: sp.Expr, where: str = "") -> str:
 def _check_names(spec: ModelSpec, K: Mapping[str, int]) -> None:
     ids: dict[str, str] = {COMPARTMENT: "the compartment"}
     groups = [("states", spec.state_names), ("parameters", spec.parameter_names), ("inputs", spec.inputs),
-              ("constants", tuple(spec.constants)), ("rates", tuple(spec.rates))]
+              ("constants", tuple(spec.constants)), ("rates", tuple(rate_id(spec, r) for r in spec.rates))]
     for group, names in groups:
         for name in names:
             if name.lower() in _RESERVED:
@@ -247,11 +254,11 @@ def _sbml(spec: ModelSpec, theta: Mapping[str, float], K: Mapping[str, int], x0_
         set_math(rule, " + ".join(terms) if terms else "0", f"model.inputs.{u}")
     for name, text in spec.rates.items():
         where = f"model.rates.{name}"
-        parameter(name, 0.0, False)
+        parameter(rate_id(spec, name), 0.0, False)
         rule = model.createAssignmentRule()
-        rule.setVariable(name)
+        rule.setVariable(rate_id(spec, name))
         set_math(rule, formula(parse_expression(text, symbols, field=where), where), where)
-        symbols[name] = sp.Symbol(name, real=True)
+        symbols[name] = sp.Symbol(rate_id(spec, name), real=True)
     for state, x0 in zip(spec.states, x0_first, strict=True):
         sp_ = model.createSpecies()
         sp_.setId(state.name)
@@ -277,7 +284,7 @@ def _symbols(spec: ModelSpec) -> dict[str, sp.Symbol]:
 
 def _output_formulas(spec: ModelSpec) -> dict[str, str]:
     symbols = _symbols(spec)
-    symbols.update({r: sp.Symbol(r, real=True) for r in spec.rates})
+    symbols.update({r: sp.Symbol(rate_id(spec, r), real=True) for r in spec.rates})
     return {
         out: formula(parse_expression(text, symbols, field=f"model.outputs.{out}"), f"model.outputs.{out}")
         for out, text in spec.outputs.items()

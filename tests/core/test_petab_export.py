@@ -165,7 +165,7 @@ def test_noise_formula_with_the_simulated_observable(tmp_path: Path) -> None:
                             noise_mode="simulated")
     pe = petab.Problem.from_yaml(str(exported.yaml))
     assert lint_problem(pe) is False
-    assert pe.observable_df.at["obs_c_S", "noiseFormula"] == "0.25 + 0.06*abs(m_S/V)"
+    assert pe.observable_df.at["c_S", "noiseFormula"] == "0.25 + 0.06*abs(m_S/V)"
     rr_llh, _ = _petab_llh_roadrunner(exported.yaml)
     problem = Problem(fedbatch(), ds.experiments, ds.measurements, noise, options=TIGHT)
     theta = np.array([case_study_nominal()[n] for n in problem.parameter_names])
@@ -345,3 +345,25 @@ def test_igbt_import_of_the_export_reproduces_igbt_objective(case: Any, tmp_path
     theta = np.array([pulses_theta[p] for p in imported.parameter_ids])
     assert imported.likelihood(theta).llh == pytest.approx(
         _igbt_llh(igbt, np.array([pulses_theta[p] for p in igbt.parameter_names])), rel=1e-6)
+
+
+def test_round_trip_through_igbt_petab_import_into_a_study(tmp_path: Path) -> None:
+    """export → ``igbt_core.petab.to_study.import_study``: the same outputs, pieces (three of them,
+    two overlapping), constants, initial states, measurements and σ, and so the same objective."""
+    from igbt_core.petab.to_study import import_study
+
+    spec, exps, meas, theta = _pulse_study()
+    noise = NoiseModel(a={"y": 0.05, "q": 0.0}, b={"y": 0.1, "q": 0.05})
+    study = import_study(export_study(tmp_path, spec, exps, meas, noise, theta).yaml)
+    assert study.model.output_names == spec.output_names and study.model.parameter_names == spec.parameter_names
+    back = {e.id: e for e in study.experiments}
+    for e in exps:
+        assert {u: [list(p) for p in ps] for u, ps in back[e.id].inputs.items()} == PIECES[e.id]
+        assert dict(back[e.id].initial_state) == dict(e.initial_state)
+        assert back[e.id].constants.get("c", study.model.constants.get("c")) == e.constants.get("c", 1.0)
+    original = Problem(spec, exps, meas, noise, options=TIGHT)
+    imported = Problem(study.model, study.experiments, study.measurements, study.config.noise, options=TIGHT)
+    key = lambda p: sorted(zip(p.e_idx, p.t_idx, p.o_idx, p.y_meas, p.sigma, strict=True))  # noqa: E731
+    assert key(imported) == key(original)
+    log_theta = np.log10([theta[n] for n in spec.parameter_names])
+    assert imported.objective(log_theta) == pytest.approx(original.objective(log_theta), rel=1e-9)
