@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 from typing import Any
 
 from service.cli._common import CliError, argument, load_dataset_arg, load_model, print_result, read_json, require_dir
@@ -37,8 +38,10 @@ def add_export_parser(psub: Any) -> argparse.ArgumentParser:
     p.add_argument("--dataset", default=None, help="a dataset directory (experiments.json + measurements.csv)")
     p.add_argument("--model", default=None, help="built-in model name or spec JSON file (default fedbatch)")
     p.add_argument("--config", default=None, help="StudyConfig JSON file: its model, bounds and noise model")
-    p.add_argument("--url", default=None, help="export a live study: the service's base URL (with --key)")
-    p.add_argument("--key", default=None, help="an API key of the study (read role is enough)")
+    p.add_argument("--url", default=None, help="export a live study: the service's base URL (default $IGBT_URL "
+                   "when --key is given)")
+    p.add_argument("--key", default=None, help="an API key of the study, read role is enough (default "
+                   "$IGBT_API_KEY when --url is given)")
     p.add_argument("--parameters", default=None,
                    help="JSON object {parameter: value} (linear scale) written as the nominal values")
     p.add_argument("--noise", choices=("data", "simulated"), default="data",
@@ -142,14 +145,18 @@ def run_export(args: argparse.Namespace) -> int:
 
 
 def _run_live(args: argparse.Namespace) -> int:
-    if not (args.url and args.key):
-        raise CliError("url" if not args.url else "key", "--url and --key go together")
+    url = args.url or os.environ.get("IGBT_URL")
+    key = args.key or os.environ.get("IGBT_API_KEY")
+    if not url:
+        raise CliError("url", "give --url (or set IGBT_URL) with --key")
+    if not key:
+        raise CliError("key", "give --key (or set IGBT_API_KEY) with --url")
     for other in ("dataset", "model", "config"):
         if getattr(args, other) is not None:
             raise CliError(other, "not with --url: the live study gives it")
     given = _parameters(args.parameters) if args.parameters else None
     try:
-        model, noise, exps, meas, estimate = _live_study(args.url, args.key)
+        model, noise, exps, meas, estimate = _live_study(url, key)
     except Exception as exc:
         error = _connection(exc)
         if error is None:

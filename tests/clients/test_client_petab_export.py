@@ -61,12 +61,13 @@ def test_live_study_exports_with_given_parameters_and_its_estimate(
     assert lint_problem(petab.Problem.from_yaml(data["yaml"])) is False
 
 
-def test_live_export_bad_key_is_one_line(live_server: LiveServer, tmp_path: Path,
-                                         capsys: pytest.CaptureFixture[str]) -> None:
+def test_live_export_bad_key_is_one_line(live_server: LiveServer, tmp_path: Path, capsys: pytest.CaptureFixture[str],
+                                         monkeypatch: pytest.MonkeyPatch) -> None:
     argv = ["petab", "export", "--url", live_server.url, "--key", "igbt_not_a_key", "--out", str(tmp_path / "x")]
     assert main(argv) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and err.startswith("igbt petab export: error: key:"), err
+    monkeypatch.delenv("IGBT_API_KEY", raising=False)
     assert main(["petab", "export", "--url", live_server.url, "--out", str(tmp_path / "x")]) == 2
-    assert capsys.readouterr().err.strip().startswith("igbt petab export: error: key: --url and --key go together")
+    assert capsys.readouterr().err.strip().startswith("igbt petab export: error: key: give --key")
     assert not (tmp_path / "x").exists()
