@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import json
 import math
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -367,3 +368,22 @@ def test_round_trip_through_igbt_petab_import_into_a_study(tmp_path: Path) -> No
     assert key(imported) == key(original)
     log_theta = np.log10([theta[n] for n in spec.parameter_names])
     assert imported.objective(log_theta) == pytest.approx(original.objective(log_theta), rel=1e-9)
+
+
+def test_experiment_ids_that_are_not_petab_ids_and_reserved_names(tmp_path: Path) -> None:
+    spec, exps, meas, theta = _pulse_study()
+    noise = NoiseModel(a={"y": 0.05, "q": 0.0}, b={"y": 0.1, "q": 0.05})
+    renamed = {"E1": "run-1", "E2": "2nd run"}
+    exps2 = [replace(e, id=renamed[e.id]) for e in exps]
+    meas2 = [replace(m, experiment_id=renamed[m.experiment_id]) for m in meas]
+    exported = export_study(tmp_path / "ids", spec, exps2, meas2, noise, theta)
+    assert exported.condition_ids == {"run-1": "c_run_1", "2nd run": "c_2nd_run"}
+    problem = petab.Problem.from_yaml(str(exported.yaml))
+    assert lint_problem(problem) is False
+    assert dict(problem.condition_df["conditionName"]) == {"c_run_1": "run-1", "c_2nd_run": "2nd run"}
+    # a constant named like SBML's csymbol time would be read as time in every formula
+    timed = ModelSpec.from_json(spec.to_json() | {"constants": {"c": 1.0, "time": 2.0}})
+    with pytest.raises(PetabExportError) as err:
+        export_study(tmp_path / "time", timed, exps, meas, noise, theta)
+    assert err.value.field == "model.constants.time"
+    assert not (tmp_path / "time").exists()
