@@ -74,9 +74,13 @@ class PetabTables:
         import petab.v1 as petab
 
         self.yaml_path = Path(yaml_path)
-        problem = petab.Problem.from_yaml(str(yaml_path))
+        files = _sbml_file(self.yaml_path)  # the YAML's shape first: petab's reader raises KeyError otherwise
+        try:
+            problem = petab.Problem.from_yaml(str(yaml_path))
+        except (OSError, KeyError, ValueError, TypeError) as exc:
+            raise PetabImportError(f"the petab library cannot read the problem ({type(exc).__name__}: "
+                                   f"{str(exc)[:200]})", field="yaml") from None
         self.petab_problem = problem
-        files = _sbml_file(self.yaml_path)
         self.sbml: SbmlModel = read_sbml(files)
         par = problem.parameter_df
         if par is None or problem.measurement_df is None or problem.observable_df is None:
@@ -460,13 +464,19 @@ def _is_nan(raw: Any) -> bool:
 def _sbml_file(yaml_path: Path) -> Path:
     import yaml
 
-    data = yaml.safe_load(yaml_path.read_text())
+    try:
+        data = yaml.safe_load(yaml_path.read_text())
+    except (OSError, UnicodeDecodeError, yaml.YAMLError) as exc:
+        raise PetabImportError(f"cannot read the problem's YAML ({type(exc).__name__})", field="yaml") from None
+    if not isinstance(data, dict):
+        raise PetabImportError("is not a PEtab problem (a YAML mapping)", field="yaml")
     if str(data.get("format_version")) != "1":
         raise PetabImportError("only PEtab format version 1 is imported", field="format_version")
     problems = data.get("problems") or []
-    if len(problems) != 1 or len(problems[0].get("sbml_files") or []) != 1:
+    if not isinstance(problems, list) or len(problems) != 1 or not isinstance(problems[0], dict) \
+            or len(problems[0].get("sbml_files") or []) != 1:
         raise PetabImportError("exactly one problem with one SBML file is imported", field="problems")
-    return yaml_path.parent / problems[0]["sbml_files"][0]
+    return yaml_path.parent / str(problems[0]["sbml_files"][0])
 
 
 def import_problem(yaml_path: str | Path) -> ImportedProblem:

@@ -198,7 +198,9 @@ class _Mapper:
                     else []
                 nsubs = {sp.Symbol(f"noiseParameter{i + 1}_{oid}", real=True):
                          self.t.value(v, f"measurement_table[{r}].noiseParameters") for i, v in enumerate(nvals)}
-                s = noise.xreplace(subs).xreplace(nsubs).xreplace(self.t.fixed)
+                # σ of the observable: its id, or its formula repeated (igbt's |y| is PEtab's abs(formula))
+                s = noise.xreplace(subs).xreplace({h.xreplace(subs): y}).xreplace({sp.Abs(y): y})
+                s = s.xreplace(nsubs).xreplace(self.t.fixed)
                 if s.free_symbols & self.theta:
                     in_formula = noise.free_symbols & self.theta
                     raise PetabImportError(

@@ -151,3 +151,52 @@ def test_lin_parameter_with_lower_bound_zero_is_refused(tmp_path: Path) -> None:
     with pytest.raises(PetabImportError) as err:
         import_study(fx.yaml)
     assert err.value.field == "parameter_table[K_S]" and "log10" in err.value.message
+
+
+def test_cli_import_bad_input_is_one_line_naming_it(problem_dir: Path, tmp_path: Path) -> None:
+    not_petab = tmp_path / "solution.yaml"
+    not_petab.write_text("llh: 1.0\nchi2: 2.0\n")
+    for args, field in (([str(tmp_path / "missing.yaml")], "problem"), ([str(not_petab)], "format_version")):
+        run = subprocess.run([sys.executable, "-m", "service.cli", "petab", "import", *args, "--out",
+                              str(tmp_path / "out")], cwd=REPO, capture_output=True, text=True, timeout=300)
+        assert run.returncode == 2, run.stderr
+        assert field in run.stderr and "Traceback" not in run.stderr and len(run.stderr.strip().splitlines()) == 1
+    assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize("noise_mode", ["simulated", "data"])
+def test_round_trip_of_the_exported_case_study(tmp_path: Path, noise_mode: str) -> None:
+    """``igbt petab export`` (the other side of the input encoding) then import: the same model
+    (igbt's simulator gives the same outputs), experiments, measurements and σ."""
+    from igbt_core.estimation.noise import NoiseModel
+    from igbt_core.models import fedbatch
+    from igbt_core.petab.export import export_study
+    from igbt_core.study.dataset import case_study_dataset
+
+    ds = case_study_dataset()
+    fit = [e for e in ds.experiments if e.role == "fit"]
+    meas = [m for m in ds.measurements if m.experiment_id in {e.id for e in fit}]
+    noise = NoiseModel.case_study()
+    from service.cli.petab_export import case_study_nominal
+
+    nominal = case_study_nominal()
+    exported = export_study(tmp_path, fedbatch(), fit, meas, noise, nominal, noise_mode=noise_mode)
+    study = import_study(exported.yaml)
+    assert study.model.parameter_names == fedbatch().parameter_names
+    assert study.model.inputs == fedbatch().inputs
+    assert {p.name: p.nominal for p in study.model.parameters} == nominal
+    theta = np.array([nominal[p] for p in study.model.parameter_names])
+    exps = {e.id: e for e in study.experiments}
+    opts = SimOptions(rtol=1e-10, atol=1e-12)
+    times = list(np.linspace(0.5, 48.0, 12))
+    ours = simulate(study.model, theta, [exps[e.id].with_t_out(times) for e in fit], options=opts)
+    theirs = simulate(fedbatch(), theta, [e.with_t_out(times) for e in fit], options=opts)
+    np.testing.assert_allclose(ours.y, theirs.y, rtol=1e-9, atol=1e-12)
+    assert sorted((m.experiment_id, m.t, m.output, m.value) for m in study.measurements) == sorted(
+        (m.experiment_id, m.t, m.output, m.value) for m in meas)
+    if noise_mode == "simulated":  # noiseFormula b + a*abs(formula): igbt's σ = a·|y| + b
+        assert study.config.noise == noise
+        assert all(m.sigma is None for m in study.measurements)
+    else:  # σ at the measured values, a number per row: each measurement's sigma
+        for m in study.measurements:
+            assert m.sigma == pytest.approx(float(noise.sigma(m.output, m.value)), rel=1e-12)
