@@ -200,3 +200,21 @@ def test_round_trip_of_the_exported_case_study(tmp_path: Path, noise_mode: str) 
     else:  # σ at the measured values, a number per row: each measurement's sigma
         for m in study.measurements:
             assert m.sigma == pytest.approx(float(noise.sigma(m.output, m.value)), rel=1e-12)
+
+
+def test_crauste_benchmark_maps_and_igbt_objective_is_petab_llh() -> None:
+    """Crauste_CellSystems2017 (numeric σ per measurement) is the one benchmark problem that maps:
+    igbt's Φ of the study at the nominal θ gives PEtab's llh = −½ Σ log(2πσ²) − ½ Φ."""
+    from igbt_core.estimation.problem import Problem
+
+    yaml = REPO / "tests/core/petab_cases/benchmark/Crauste_CellSystems2017/Crauste_CellSystems2017.yaml"
+    study = import_study(yaml)
+    assert len(study.model.parameters) == 12 and all(m.sigma is not None for m in study.measurements)
+    problem = Problem(study.model, study.experiments, study.measurements, study.config.noise,
+                      options=SimOptions(rtol=1e-10, atol=1e-12, max_steps=200_000))
+    theta = np.array([p.nominal for p in study.model.parameters], dtype=float)
+    phi = problem.objective(np.log10(theta))
+    sigma = np.array([m.sigma for m in study.measurements], dtype=float)
+    llh = -0.5 * float(np.sum(np.log(2 * np.pi * sigma**2))) - 0.5 * phi
+    assert llh == pytest.approx(-190.96522, abs=2e-3)  # AMICI's reference (tests/core/test_petab_benchmark.py)
+    assert llh == pytest.approx(import_problem(yaml).likelihood().llh, rel=1e-6)
