@@ -134,6 +134,8 @@ def field_path(loc: Sequence[int | str], prefix: str = "") -> str | None:
         parts = parts[1:]
     out = prefix
     for p in parts:
+        if isinstance(p, str) and p.startswith("(") and p.endswith(")"):
+            continue  # the tag of a tagged union (``service.schemas.InputIn``), not a field
         if isinstance(p, int):
             out += f"[{p}]"
         else:

@@ -105,6 +105,8 @@ class Experiment(Base):
     created_at: Mapped[datetime] = mapped_column(Timestamp, default=utcnow)
     updated_at: Mapped[datetime] = mapped_column(Timestamp, default=utcnow)
     group_label: Mapped[str | None] = mapped_column(String(32), nullable=True)  # per-group parameters' group
+    #: sample withdrawals [[t, volume], …] (sorted; NULL in rows from before migration 0008: none)
+    withdrawals: Mapped[list[list[float]] | None] = mapped_column(JSONType, nullable=True, default=list)
 
 
 class ExperimentInputs(Base):

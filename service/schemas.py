@@ -12,12 +12,16 @@ from __future__ import annotations
 from datetime import UTC, datetime
 from typing import Annotated, Any, Literal
 
-from pydantic import AfterValidator, AliasChoices, BaseModel, ConfigDict, Field, StringConstraints
+from pydantic import AfterValidator, AliasChoices, BaseModel, ConfigDict, Discriminator, Field, StringConstraints, Tag
+
+from igbt_core.simulate.experiment import MAX_WITHDRAWALS
+from igbt_core.simulate.feeds import MAX_FEED_POINTS, MAX_PIECES
 
 __all__ = [
     "ApiKeyCreate", "ApiKeyPublic", "CustomParameterIn", "CustomTermIn",
     "EffectRequest", "ErrorDetail",
     "ErrorResponse", "EstimatePublic", "ExperimentCreate", "ExperimentPublic", "ExperimentUpdate", "ExperimentsPublic",
+    "AccumulatedFeed", "ExponentialFeed", "ExponentialFeedIn",
     "ExplorationPublic", "HealthPublic", "InputsHistoryPublic", "InputsUpdate", "InputsVersionPublic",
     "JobPublic", "MIdPublic", "MeasurementChangePublic", "MeasurementCorrect", "MeasurementExclude",
     "MeasurementIn", "MeasurementPublic", "MeasurementsAccepted",
@@ -38,7 +42,7 @@ PositiveFloat = Annotated[float, Field(gt=0, allow_inf_nan=False)]
 Name = Annotated[str, StringConstraints(pattern=r"^[A-Za-z][A-Za-z0-9_]{0,63}$")]
 ExperimentId = Annotated[str, StringConstraints(pattern=r"^[A-Za-z0-9][A-Za-z0-9_.\-]{0,63}$")]
 Piece = Annotated[list[FiniteFloat], Field(min_length=3, max_length=3, description="[t_start, t_end, value]")]
-Inputs = Annotated[dict[Name, Annotated[list[Piece], Field(max_length=500)]], Field(max_length=10)]
+Inputs = Annotated[dict[Name, Annotated[list[Piece], Field(max_length=MAX_PIECES)]], Field(max_length=10)]
 Role = Literal["fit", "validate"]
 #: an experiment's group (a strain, a replicate series) for per-group parameters (``per_group``)
 GroupLabel = Annotated[str, StringConstraints(pattern=r"^[A-Za-z][A-Za-z0-9_]{0,19}$")]
@@ -78,6 +82,59 @@ _EXP_EXAMPLE: Any = {
 }
 
 
+# ---------------------------------------------------------------------------------- feed profiles
+class ExponentialFeedIn(_In):
+    """``F = rate·exp(mu·(t − t_start))`` on ``[t_start, t_end]`` (docs/models.md)."""
+
+    t_start: FiniteFloat
+    t_end: FiniteFloat
+    rate: FiniteFloat
+    mu: FiniteFloat
+    pieces: Annotated[int, Field(ge=1, le=MAX_PIECES)] | None = Field(
+        None, description="equal pieces, each with its interval's mean rate (default: the fewest for which the "
+                          "rate changes < 1 % per piece)")
+
+
+class AccumulatedFeed(_In):
+    """A cumulative-feed series; stored as the pieces ``[t_i, t_i+1, ΔA/Δt]``."""
+
+    accumulated: Annotated[list[Annotated[list[FiniteFloat], Field(min_length=2, max_length=2)]],
+                           Field(min_length=2, max_length=MAX_FEED_POINTS,
+                                 description="[[t, A], …]: t increasing, A (e.g. µL fed) non-decreasing")]
+
+
+class ExponentialFeed(_In):
+    """An exponential feed; stored as pieces whose fed amount is exact at every piece end."""
+
+    exponential: ExponentialFeedIn
+
+
+def _input_kind(value: Any) -> str:
+    """Which form an input is given in (the tag of :data:`InputIn`; anything else is validated as pieces)."""
+    if isinstance(value, dict):
+        return "(exponential)" if "exponential" in value and "accumulated" not in value else "(accumulated)"
+    return "(pieces)"
+
+
+#: an input as it may be given: pieces, or a feed profile that is stored as pieces. The tags are in
+#: parentheses so that an error's field leaves them out (``service.errors.field_path``):
+#: ``inputs.u_S[0]``, ``inputs.F.accumulated[2]``
+InputIn = Annotated[
+    Annotated[Annotated[list[Piece], Field(max_length=MAX_PIECES)], Tag("(pieces)")]
+    | Annotated[AccumulatedFeed, Tag("(accumulated)")]
+    | Annotated[ExponentialFeed, Tag("(exponential)")],
+    Discriminator(_input_kind),
+]
+InputsIn = Annotated[dict[Name, InputIn], Field(max_length=10, description=(
+    "input name → pieces [[t_start, t_end, value], …] (0 outside the pieces), or a feed profile "
+    "{\"accumulated\": [[t, A], …]} or {\"exponential\": {t_start, t_end, rate, mu, pieces?}}, "
+    "stored as pieces (docs/models.md)"))]
+Withdrawal = Annotated[list[FiniteFloat], Field(min_length=2, max_length=2, description="[t, volume]")]
+Withdrawals = Annotated[list[Withdrawal], Field(max_length=MAX_WITHDRAWALS, description=(
+    "sample withdrawals [[t, volume], …] (the model's 'volume' state; volume in its unit): at t the volume "
+    "falls by the volume and every extensive state by the same fraction (docs/models.md)"))]
+
+
 class ExperimentCreate(_In):
     """A cultivation: initial state (states or concentrations plus ``V``), piecewise-constant inputs
     ``[[t_start, t_end, value], …]`` (0 outside the pieces), constants and the planned ``t_end`` (h)."""
@@ -89,8 +146,9 @@ class ExperimentCreate(_In):
     group: GroupLabel | None = Field(None, description="the experiment's group (e.g. its strain) for the "
                                                        "study's per-group parameters (per_group)")
     initial_state: Annotated[dict[Name, FiniteFloat], Field(max_length=50)]
-    inputs: Inputs = Field(default_factory=dict)
+    inputs: InputsIn = Field(default_factory=dict)
     constants: Annotated[dict[Name, FiniteFloat], Field(max_length=50)] = Field(default_factory=dict)
+    withdrawals: Withdrawals = Field(default_factory=list)
     t0: FiniteFloat = 0.0
     t_end: FiniteFloat
     t_out: Annotated[list[FiniteFloat], Field(max_length=20_000)] = Field(
@@ -109,8 +167,9 @@ class ExperimentUpdate(_In):
     role: Role = "fit"
     group: GroupLabel | None = Field(None, description="the experiment's group for per-group parameters")
     initial_state: Annotated[dict[Name, FiniteFloat], Field(max_length=50)]
-    inputs: Inputs = Field(default_factory=dict)
+    inputs: InputsIn = Field(default_factory=dict)
     constants: Annotated[dict[Name, FiniteFloat], Field(max_length=50)] = Field(default_factory=dict)
+    withdrawals: Withdrawals = Field(default_factory=list)
     t0: FiniteFloat = 0.0
     t_end: FiniteFloat
     t_out: Annotated[list[FiniteFloat], Field(max_length=20_000)] = Field(default_factory=list)
@@ -123,8 +182,11 @@ class InputsUpdate(_In):
     model_config = ConfigDict(extra="forbid", allow_inf_nan=False, json_schema_extra={
         "examples": [{"inputs": {"u_S": [[18.0, 40.0, 0.001], [40.0, 96.0, 0.004]]}, "t_end": 96.0}]})
 
-    inputs: Inputs
+    inputs: InputsIn = Field(default_factory=dict)
     t_end: FiniteFloat | None = None
+    withdrawals: Withdrawals | None = Field(
+        None, description="the experiment's withdrawals, replacing the stored ones (null: unchanged); those at or "
+                          "before the latest measurement time cannot change")
 
 
 class ExperimentPublic(_Out):
@@ -142,6 +204,7 @@ class ExperimentPublic(_Out):
     t0: float
     t_end: float
     t_out: list[float]
+    withdrawals: list[list[float]] = Field(default_factory=list, description="sample withdrawals [[t, volume], …]")
     description: str
     n_measurements: int = Field(description="stored measurements")
     t_latest: float | None = Field(description="latest measurement time; inputs before it are immutable")

@@ -27,6 +27,7 @@ from igbt_core.estimation.noise import NoiseModel
 from igbt_core.models import ModelSpec, SpecError, SymbolicSystem
 from igbt_core.simulate import Experiment, ExperimentError
 from igbt_core.simulate.experiment import initial_state_vector, segments
+from igbt_core.simulate.feeds import normalise_inputs
 from igbt_core.simulate.initial_states import extend_experiments
 
 from .errors import ImmutablePastError, InputValidationError, from_core_error
@@ -34,7 +35,7 @@ from .errors import ImmutablePastError, InputValidationError, from_core_error
 __all__ = [
     "INPUT_MAX", "MAGNITUDE_MAX", "NEGATIVE_SIGMAS", "SIGMA_ABS_FLOOR", "SIGMA_REL_FLOOR", "T_MAX",
     "VALUE_SCALE_FACTOR", "MeasurementLimits", "ModelCache", "check_measurement", "check_past_unchanged",
-    "measurement_limits", "validate_experiment",
+    "check_past_withdrawals", "measurement_limits", "normalised_inputs", "validate_experiment",
 ]
 
 Pieces = Sequence[Sequence[float]]
@@ -87,6 +88,7 @@ def validate_experiment(spec_json: Mapping[str, Any], data: Mapping[str, Any], *
                                                                 data["inputs"].items()},
             constants=dict(data["constants"]), t0=float(data.get("t0", 0.0)),
         )
+            withdrawals=[list(w) for w in data.get("withdrawals") or ()],
         try:
             initial_state_vector(system, exp)
         except ExperimentError as exc:  # a state added by an effect (lag's a_X) has a default initial value
@@ -181,6 +183,36 @@ def _check_physical(spec: ModelSpec, system: SymbolicSystem, data: Mapping[str, 
                 raise ExperimentError(f"an input is a feed: must be within [0, {INPUT_MAX:g}]; got {v:g}",
                                       field=f"inputs.{name}[{i}][2]")
 
+    for i, item in enumerate(data.get("withdrawals") or ()):
+        if len(item) != 2:
+            continue  # the core check names the malformed withdrawal
+        _check_time(item[0], f"withdrawals[{i}][0]")
+        if abs(float(item[1])) > MAGNITUDE_MAX:
+            raise ExperimentError(f"magnitude above {MAGNITUDE_MAX:g}", field=f"withdrawals[{i}][1]")
+
+
+def normalised_inputs(inputs: Mapping[str, Any]) -> dict[str, list[list[float]]]:
+    """A body's inputs as pieces: feed profiles (``{"accumulated": …}``, ``{"exponential": …}``) are
+    converted by :mod:`igbt_core.simulate.feeds` (what is stored and served); 422 naming the field."""
+    try:
+        return normalise_inputs(inputs)
+    except ExperimentError as exc:
+        raise from_core_error(exc) from None
+
+
+def check_past_withdrawals(old: Sequence[Sequence[float]], new: Sequence[Sequence[float]],
+                           t_lock: float | None) -> None:
+    """Raise :class:`ImmutablePastError` (``field`` ``withdrawals``) if the withdrawals at or before
+    ``t_lock`` (the latest measurement time) differ between ``old`` and ``new``."""
+    if t_lock is None:
+        return
+
+    def past(ws: Sequence[Sequence[float]]) -> list[tuple[float, float]]:
+        return sorted((float(t), float(v)) for t, v in ws if float(t) <= t_lock)
+
+    if past(old) != past(new):
+        raise ImmutablePastError(f"withdrawals at or before the latest measurement (t={t_lock:g}) cannot change",
+                                 field="withdrawals")
 
 class MeasurementLimits:
     """What one experiment's measurements may be (module docstring): built once per request by

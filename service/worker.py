@@ -89,6 +89,7 @@ def core_experiment(row: models.Experiment) -> Experiment:
         id=row.exp_id, role=row.role, initial_state=dict(row.initial_state), t_end=float(row.t_end),
         t_out=tuple(float(t) for t in row.t_out), inputs={k: [list(p) for p in v] for k, v in row.inputs.items()},
         constants=dict(row.constants), t0=float(row.t0), group=row.group_label,
+        withdrawals=[list(w) for w in row.withdrawals or ()],
     )
 
 

@@ -46,6 +46,7 @@ class Experiment(BaseResponse):
     t0: float = 0.0
     t_end: float
     t_out: list[float] = Field(default_factory=list)
+    withdrawals: list[list[float]] = Field(default_factory=list)  # sample withdrawals [[t, volume], …]
     description: str = ""
     n_measurements: int = 0
     t_latest: float | None = None

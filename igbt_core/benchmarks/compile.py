@@ -4,6 +4,10 @@
 start). ``ready_seconds``: until the sensitivity kernels are compiled too — they compile in a
 background thread while a 1000-sample screening runs, as in the service. ``cached_seconds``: the
 same variant in a fresh process (kernels loaded from disk), states and sensitivities.
+
+Baseline, in the same run: the previous kernel representation (``backend="numba"``: numba types
+every statement, directional second derivatives as whole expressions), a different never-seen
+variant per repeat, alternating with the current one; medians of ``repeats``.
 """
 
 from __future__ import annotations
@@ -23,7 +27,10 @@ from igbt_core.models.builtin import fedbatch
 from igbt_core.models.spec import ModelSpec
 from igbt_core.simulate.codegen import compile_system
 
-__all__ = ["bench_compile", "variant", "time_ready"]
+__all__ = ["TARGET_READY_SECONDS", "bench_compile", "variant", "time_ready"]
+
+#: issue 15: a new model variant's kernels ready (states and sensitivities) within this
+TARGET_READY_SECONDS = 1.5
 
 
 def variant(nonce: int) -> ModelSpec:
@@ -34,7 +41,7 @@ def variant(nonce: int) -> ModelSpec:
     return replace(base, name=f"fedbatch_variant_{nonce}", rates=rates).validate()
 
 
-def time_ready(spec: ModelSpec, screening: int = 1000) -> dict[str, float]:
+def time_ready(spec: ModelSpec, screening: int = 1000, backend: str | None = None) -> dict[str, float]:
     """Seconds from ``spec`` to its first state simulation, to a ``screening``-sample screening (the
     sensitivity kernels compiling meanwhile) and to its first sensitivity simulation."""
     from igbt_core.estimation.sampling import latin_hypercube_log10
@@ -43,7 +50,7 @@ def time_ready(spec: ModelSpec, screening: int = 1000) -> dict[str, float]:
 
     exps = experiments()
     t0 = time.perf_counter()
-    compiled = compile_system(spec.to_symbolic())
+    compiled = compile_system(spec.to_symbolic(), backend)
     simulate(compiled, np.array(spec.lower_bounds), exps[:1], constants=spec.constants)
     states = time.perf_counter() - t0
     compiled.prefetch_sensitivities()
@@ -54,25 +61,54 @@ def time_ready(spec: ModelSpec, screening: int = 1000) -> dict[str, float]:
     return {"states_ready": states, "screened": screened, "ready": time.perf_counter() - t0}
 
 
-def bench_compile() -> dict[str, Any]:
-    """Seconds until a new variant simulates (cold) and until the same variant simulates in a fresh process."""
-    time_ready(fedbatch(), screening=10)  # the generic integrator itself is compiled once (or loaded) first
-    nonce = uuid.uuid4().int % 10**9
-    cold = time_ready(variant(nonce))
+def _cached_in_fresh_process(nonce: int, backend: str) -> dict[str, float]:
     code = (
         "import json;"
         "from igbt_core.benchmarks.compile import variant, time_ready;"
-        f"print(json.dumps(time_ready(variant({nonce}), screening=10)))"
+        f"print(json.dumps(time_ready(variant({nonce}), screening=10, backend={backend!r})))"
     )
     out = subprocess.run(
         [sys.executable, "-c", code], capture_output=True, text=True, env=os.environ.copy(), check=True
     )
-    cached = json.loads(out.stdout.strip().splitlines()[-1])
-    return {
-        "states_ready_seconds": cold["states_ready"],
-        "screening_1000_done_seconds": cold["screened"],
-        "ready_seconds": cold["ready"],
-        "cached_seconds": cached["ready"],
-        "cold_seconds": cold["ready"],
-        "nonce": nonce,
-    }
+    result: dict[str, float] = json.loads(out.stdout.strip().splitlines()[-1])
+    return result
+
+
+def bench_compile(repeats: int = 3, baseline: bool = True) -> dict[str, Any]:
+    """Seconds until a new variant simulates (cold) and until the same variant simulates in a fresh
+    process, for the current kernels and (``baseline``) the previous ones, medians of ``repeats``."""
+    from igbt_core.simulate.codegen import kernel_backend
+
+    time_ready(fedbatch(), screening=10)  # the generic integrator itself is compiled once (or loaded) first
+    current = kernel_backend()
+    backends = [current] + (["numba"] if baseline and current != "numba" else [])
+    runs: dict[str, list[dict[str, float]]] = {b: [] for b in backends}
+    nonces: dict[str, list[int]] = {b: [] for b in backends}
+    for _ in range(repeats):
+        for b in backends:  # alternating, so that both see the same machine load
+            nonce = uuid.uuid4().int % 10**9
+            runs[b].append(time_ready(variant(nonce), backend=b))
+            nonces[b].append(nonce)
+    cached = {b: _cached_in_fresh_process(nonces[b][0], b) for b in backends}
+
+    def summary(b: str) -> dict[str, Any]:
+        med = {k: float(np.median([r[k] for r in runs[b]])) for k in ("states_ready", "screened", "ready")}
+        return {
+            "backend": b,
+            "states_ready_seconds": med["states_ready"],
+            "screening_1000_done_seconds": med["screened"],
+            "ready_seconds": med["ready"],
+            "ready_seconds_runs": [r["ready"] for r in runs[b]],
+            "states_ready_seconds_runs": [r["states_ready"] for r in runs[b]],
+            "cached_seconds": cached[b]["ready"],
+        }
+
+    out = summary(current)
+    out.update({"cold_seconds": out["ready_seconds"], "nonce": nonces[current][0], "repeats": repeats,
+                "load_average_1min": os.getloadavg()[0], "target_ready_seconds": TARGET_READY_SECONDS})
+    if len(backends) > 1:
+        base = summary("numba")
+        out["baseline"] = base
+        out["speedup_ready"] = base["ready_seconds"] / out["ready_seconds"]
+        out["speedup_states_ready"] = base["states_ready_seconds"] / out["states_ready_seconds"]
+    return out

@@ -6,7 +6,12 @@ ranking is the best of a seeded 10-start LHS multi-start over the prior box (not
 * ``warm``: :func:`~igbt_core.discovery.analyse_improvements` with its default budget, kernels
   already compiled (median of ``repeats``).
 * ``cold``: the same in a fresh process with an empty kernel cache (``IGBT_CACHE_DIR``), so every
-  model variant's kernels are generated and compiled (the generic integrator stays cached).
+  model variant's kernels are generated and compiled (the generic integrator stays cached); along
+  the current compile path (IR kernels, compiled ahead in a child process) and, as baselines in the
+  same run, the previous ones (:data:`COLD_PATHS`: IR kernels in a background thread; numba kernels
+  in a background thread, the code before issue 15).
+* ``compile``: :func:`~igbt_core.benchmarks.compile.bench_compile` — one new variant's kernels
+  ready, current against previous kernels.
 * baseline: what ranking costs without warm starts: the number of candidates × one cold refit of
   a candidate — igbt's M1 (LHS starts over the full prior box, as many local runs as a candidate
   refit gets) — timed on the first ``n_baseline`` candidates (median), kernels compiled; with the
@@ -29,6 +34,8 @@ import numpy as np
 __all__ = ["bench_improve", "case_study_problem_with_validation", "reference_estimate", "rank_once"]
 
 TARGET_SECONDS = 60.0
+#: issue 15: a never-seen model's diagnosis, all candidates, kernels compiled on the way
+COLD_TARGET_SECONDS = 20.0
 
 
 def case_study_problem_with_validation() -> Any:
@@ -75,10 +82,26 @@ def rank_once(seed: int) -> dict[str, Any]:
     }
 
 
-def _cold_in_subprocess(seed: int) -> dict[str, Any]:
+#: cold rankings measured: the current path, and the previous ones as baselines in the same run —
+#: name → (kernel backend, how candidates compile ahead: refit.PRECOMPILE_MODES)
+COLD_PATHS = {
+    "current": ("ir", "process"),
+    "ir_thread": ("ir", "thread"),
+    "previous": ("numba", "thread"),
+}
+
+
+def _cold_in_subprocess(seed: int, backend: str | None = None, precompile: str | None = None,
+                        fresh_numba: bool = False) -> dict[str, Any]:
     with tempfile.TemporaryDirectory(prefix="igbt-bench-improve-") as tmp:
         env = os.environ.copy()
         env["IGBT_CACHE_DIR"] = tmp
+        if backend is not None:
+            env["IGBT_KERNEL_BACKEND"] = backend
+        if precompile is not None:
+            env["IGBT_PRECOMPILE"] = precompile
+        if fresh_numba:  # a fresh installation: the generic integrator compiles as well
+            env["NUMBA_CACHE_DIR"] = os.path.join(tmp, "numba")
         code = (
             f"import json; from igbt_core.benchmarks.improve import rank_once; print(json.dumps(rank_once({seed})))"
         )
@@ -86,15 +109,37 @@ def _cold_in_subprocess(seed: int) -> dict[str, Any]:
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
-def bench_improve(seed: int = 0, repeats: int = 3, n_baseline: int = 3, cold: bool = True) -> dict[str, Any]:
-    """Ranking time for the case study (warm median, cold kernels) against candidates × cold refits."""
+def bench_improve(
+    seed: int = 0, repeats: int = 3, n_baseline: int = 3, cold: bool = True, cold_repeats: int = 1
+) -> dict[str, Any]:
+    """Ranking time for the case study (warm median, cold kernels) against candidates × cold refits;
+    the cold ranking also along the previous compile paths (:data:`COLD_PATHS`), alternating,
+    medians of ``cold_repeats``."""
+    from igbt_core.benchmarks.compile import bench_compile
     from igbt_core.discovery import EFFECTS, RefitBudget, problem_for
     from igbt_core.estimation.methods import identify, preset
     from igbt_core.simulate.threads import numba_threads
 
     warm_runs = [rank_once(seed) for _ in range(repeats + 1)][1:]  # the first run only warms the caches
     warm = float(np.median([r["seconds"] for r in warm_runs]))
-    cold_run = _cold_in_subprocess(seed) if cold else None
+    cold_runs: dict[str, list[dict[str, Any]]] = {name: [] for name in COLD_PATHS}
+    for _ in range(cold_repeats if cold else 0):
+        for name, (backend, mode) in COLD_PATHS.items():
+            cold_runs[name].append(_cold_in_subprocess(seed, backend, mode))
+    cold_paths: dict[str, dict[str, Any]] = {
+        name: {
+            "backend": COLD_PATHS[name][0],
+            "precompile": COLD_PATHS[name][1],
+            "seconds_median": float(np.median([r["seconds"] for r in runs])),
+            "seconds": [r["seconds"] for r in runs],
+            "cpu_seconds": [r["cpu_seconds"] for r in runs],
+            "same_ranking_as_warm": all(r["ranking"] == warm_runs[0]["ranking"] for r in runs),
+        }
+        for name, runs in cold_runs.items()
+        if runs
+    }
+    cold_run = cold_runs["current"][0] if cold else None
+    compile_figures = bench_compile(repeats=repeats)
 
     problem = case_study_problem_with_validation()
     budget = RefitBudget()
@@ -123,7 +168,13 @@ def bench_improve(seed: int = 0, repeats: int = 3, n_baseline: int = 3, cold: bo
         "warm_cpu_seconds_median": float(np.median([r["cpu_seconds"] for r in warm_runs])),
         "cold_kernels_cpu_seconds": cold_run["cpu_seconds"] if cold_run else None,
         "load_average_1min": os.getloadavg()[0],
-        "cold_kernels_seconds": cold_run["seconds"] if cold_run else None,
+        "cold_kernels_seconds": cold_paths["current"]["seconds_median"] if cold_run else None,
+        "cold_paths": cold_paths,
+        "cold_speedup_vs_previous": (
+            cold_paths["previous"]["seconds_median"] / cold_paths["current"]["seconds_median"] if cold_run else None
+        ),
+        "cold_target_seconds": COLD_TARGET_SECONDS,
+        "compile": compile_figures,
         "baseline_single_cold_refit_seconds": single,
         "baseline_seconds": single * n,
         "speedup_warm": single * n / warm,

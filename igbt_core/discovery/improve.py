@@ -31,7 +31,16 @@ from igbt_core.discovery.effect import Effect
 from igbt_core.discovery.effects import EFFECTS
 from igbt_core.discovery.innovations import validation_problem as _validation_problem
 from igbt_core.discovery.ranking import Ranking, Skipped, rank
-from igbt_core.discovery.refit import Fit, RefitBudget, precompile, refit, serial_numba, start_box, typical_states
+from igbt_core.discovery.refit import (
+    Fit,
+    Precompiler,
+    RefitBudget,
+    precompile,
+    refit,
+    serial_numba,
+    start_box,
+    typical_states,
+)
 from igbt_core.errors import ConfigError
 from igbt_core.estimation.problem import Problem
 from igbt_core.identifiability import IdentifiabilityAssumption
@@ -137,14 +146,18 @@ def _candidates(
     box: tuple[np.ndarray, np.ndarray] | None,
     rng: np.random.Generator,
     t_start: float,
+    ahead: Precompiler | None = None,
 ) -> tuple[list[CandidateEffect], list[Skipped]]:
-    """Every (effect, target) evaluated in order, until the time budget runs out."""
+    """Every (effect, target) evaluated in order, until the time budget runs out (``ahead``: the
+    candidates' kernels compiling ahead, waited for one by one)."""
     candidates: list[CandidateEffect] = []
     skipped: list[Skipped] = []
-    for effect, target in pairs:
+    for k, (effect, target) in enumerate(pairs):
         if budget.max_seconds is not None and time.perf_counter() - t_start > budget.max_seconds:
             skipped.append(Skipped(effect.name, target, "time budget exhausted"))
             continue
+        if ahead is not None:
+            ahead.wait(k)
         try:
             candidates.append(evaluate_candidate(effect, target, base, budget, box, rng))
         except (ValueError, ArithmeticError) as exc:
@@ -181,10 +194,13 @@ def analyse_improvements(
     vproblem = validation_problem if validation_problem is not None else _validation_problem(problem)
     x = np.asarray(x_log10, float)
     pairs = [(e, t) for e in _effect_list(effects) for t in e.targets(problem.model)]
-    precompile([e.apply(problem.model, t) for e, t in pairs])
+    ahead = precompile([e.apply(problem.model, t) for e, t in pairs])
     with serial_numba():
         base = _baseline(problem, vproblem, x, budget, box, rng)
-        candidates, skipped = _candidates(pairs, base, budget, box, rng, t_start)
+        try:
+            candidates, skipped = _candidates(pairs, base, budget, box, rng, t_start, ahead)
+        finally:
+            ahead.close()
         ranking = rank(
             candidates,
             skipped,

@@ -3,12 +3,16 @@
 Every refit runs local refinements (bounds: the prior) from the given warm starts and
 ``budget.n_starts`` LHS starts in a box around the estimate; the best run is the fit. The
 ranking refits single samples, which run faster on one numba thread (:func:`serial_numba`), and
-compiles the candidates' kernels ahead in a background thread (:func:`precompile`).
+compiles the candidates' kernels ahead in a child process (:func:`precompile`).
 """
 
 from __future__ import annotations
 
+import json
 import math
+import os
+import subprocess
+import sys
 import threading
 import time
 from collections.abc import Iterator, Sequence
@@ -23,7 +27,10 @@ from igbt_core.models.spec import ModelSpec
 from igbt_core.simulate.batch import compile_model
 from igbt_core.simulate.initial_states import extend_experiments
 
-__all__ = ["Fit", "RefitBudget", "precompile", "problem_for", "refit", "serial_numba", "start_box", "typical_states"]
+__all__ = [
+    "Fit", "PRECOMPILE_MODES", "Precompiler", "RefitBudget", "precompile", "problem_for", "refit", "serial_numba",
+    "start_box", "typical_states",
+]
 
 
 @dataclass(frozen=True)
@@ -81,20 +88,103 @@ def serial_numba() -> Iterator[None]:
         numba.set_num_threads(old)
 
 
-def precompile(specs: Sequence[ModelSpec]) -> threading.Thread:
-    """Compile the candidates' kernels (states, then sensitivities) in a background thread, so that
-    a never-seen variant compiles while earlier candidates are refitted (a cached one loads at once)."""
+#: how :func:`precompile` compiles ahead (``IGBT_PRECOMPILE`` overrides the default "process")
+PRECOMPILE_MODES = ("process", "thread", "off")
 
-    def work() -> None:
-        for spec in specs:
+
+class Precompiler:
+    """Candidates' kernels compiled ahead of their refits, in candidate order.
+
+    ``"process"``: a child process (``python -m igbt_core.discovery._precompile_worker``) compiles
+    them into the shared on-disk caches while this process refits — on a second core, without
+    this process's GIL — and :meth:`wait` blocks until candidate ``i`` is on disk, so that
+    :func:`~igbt_core.simulate.batch.compile_model` loads it instead of compiling it twice.
+    ``"thread"``: the previous scheme, a background thread in this process. ``"off"``: each
+    candidate compiles when first simulated. A child that fails to start or dies falls back to
+    compiling here.
+    """
+
+    def __init__(self, specs: Sequence[ModelSpec], mode: str | None = None, timeout: float = 300.0) -> None:
+        mode = mode or os.environ.get("IGBT_PRECOMPILE", "process")
+        if mode not in PRECOMPILE_MODES:
+            raise ValueError(f"precompile mode must be one of {', '.join(PRECOMPILE_MODES)}, not {mode!r}")
+        self.specs = list(specs)
+        self.timeout = timeout
+        self.seconds: dict[int, float] = {}  # compile seconds per candidate, from the child
+        self._done = [threading.Event() for _ in self.specs]
+        self._proc: subprocess.Popen[str] | None = None
+        self.mode = mode
+        if mode == "process" and self.specs:
+            try:
+                self._start_process()
+            except OSError:
+                self.mode = "thread"
+        if self.mode == "thread":
+            threading.Thread(target=self._compile_here, name="igbt-precompile", daemon=True).start()
+        elif self.mode == "off" or not self.specs:
+            for e in self._done:
+                e.set()
+
+    def _start_process(self) -> None:
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "igbt_core.discovery._precompile_worker"],
+            stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.DEVNULL,
+            text=True,
+            env=os.environ.copy(),
+        )
+        self._proc = proc
+        assert proc.stdin is not None
+        for i, spec in enumerate(self.specs):
+            proc.stdin.write(json.dumps({"i": i, "spec": spec.to_json()}) + "\n")
+        proc.stdin.close()  # the child ends after the last candidate
+        threading.Thread(target=self._read, args=(proc,), name="igbt-precompile-reader", daemon=True).start()
+
+    def _read(self, proc: subprocess.Popen[str]) -> None:
+        assert proc.stdout is not None
+        try:
+            for line in proc.stdout:
+                msg = json.loads(line)
+                if "i" in msg:
+                    self.seconds[int(msg["i"])] = float(msg["seconds"])
+                    self._done[int(msg["i"])].set()
+        except (ValueError, OSError):  # pragma: no cover - a garbled or closed pipe: compile here
+            pass
+        finally:
+            for e in self._done:  # the child ended (or died): whatever is left compiles here
+                e.set()
+
+    def _compile_here(self) -> None:
+        for spec, done in zip(self.specs, self._done, strict=True):
             try:
                 compile_model(spec).sensitivity_kernels()
             except Exception:  # noqa: BLE001 - the candidate's own evaluation reports the error
-                continue
+                pass
+            finally:
+                done.set()
 
-    thread = threading.Thread(target=work, name="igbt-precompile", daemon=True)
-    thread.start()
-    return thread
+    def wait(self, index: int) -> None:
+        """Block until candidate ``index`` is compiled ahead (process mode only; the thread mode's
+        kernels are shared in memory and wait on their own lock)."""
+        if self.mode == "process" and 0 <= index < len(self._done):
+            self._done[index].wait(self.timeout)
+
+    def close(self) -> None:
+        """Stop a child still compiling (candidates left unevaluated, e.g. by the time budget)."""
+        if self._proc is not None and self._proc.poll() is None:
+            self._proc.terminate()
+            try:
+                self._proc.wait(5)
+            except subprocess.TimeoutExpired:  # pragma: no cover
+                self._proc.kill()
+
+
+def precompile(specs: Sequence[ModelSpec], mode: str | None = None) -> Precompiler:
+    """Compile the candidates' kernels (states, then sensitivities) ahead of their refits, so that
+    a never-seen variant compiles while earlier candidates are refitted (a cached one loads at once);
+    see :class:`Precompiler` for the modes."""
+    return Precompiler(specs, mode)
 
 
 def problem_for(spec: ModelSpec, problem: Problem) -> Problem:

@@ -117,7 +117,7 @@ def exponential_pieces(spec: Any, where: str = "exponential") -> list[list[float
     duration = t_end - t_start
     if abs(mu) * duration > _MAX_GROWTH:
         raise ExperimentError(f"|mu·(t_end − t_start)| must not exceed {_MAX_GROWTH:g}", field=f"{where}.mu")
-    if "pieces" in spec:
+    if spec.get("pieces") is not None:  # null: the default
         n = spec["pieces"]
         if isinstance(n, bool) or not isinstance(n, int) or not 1 <= n <= MAX_PIECES:
             raise ExperimentError(f"must be an integer from 1 to {MAX_PIECES}", field=f"{where}.pieces")

@@ -36,7 +36,8 @@ def _public(exp: Experiment, n: int, t_latest: float | None, version: int) -> Ex
     return ExperimentPublic(
         id=exp.exp_id, role=exp.role, group=exp.group_label, initial_state=exp.initial_state, inputs=exp.inputs,
         constants=exp.constants,
-        t0=exp.t0, t_end=exp.t_end, t_out=exp.t_out, description=exp.description, n_measurements=n,
+        t0=exp.t0, t_end=exp.t_end, t_out=exp.t_out, withdrawals=exp.withdrawals or [], description=exp.description,
+        n_measurements=n,
         t_latest=t_latest, inputs_version=version, created_at=exp.created_at, updated_at=exp.updated_at,
     )
 

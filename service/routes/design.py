@@ -240,7 +240,8 @@ def _apply_future(session: Session, study: Study, exp_id: str, design: dict[str,
     new_inputs = future_inputs(exp.inputs, design["inputs"], t_latest)
     check_past_unchanged(exp.inputs, new_inputs, t_latest, exp.t0)
     data = {"id": exp.exp_id, "role": exp.role, "initial_state": exp.initial_state, "inputs": new_inputs,
-            "constants": exp.constants, "t0": exp.t0, "t_end": t_end, "t_out": exp.t_out}
+            "constants": exp.constants, "t0": exp.t0, "t_end": t_end, "t_out": exp.t_out,
+            "withdrawals": exp.withdrawals or []}
     validate_experiment(spec_of(session, study), data, models=models)
     revision = store.bump_revision(session, study)
     exp.inputs, exp.t_end, exp.updated_at = new_inputs, t_end, utcnow()

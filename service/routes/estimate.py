@@ -95,7 +95,8 @@ def _predict_input(request: Request, study_id: str, experiment_id: str,
             raise InputValidationError(f"must not be before the latest measurement (t={t_latest:g})", field="t_end")
         spec = spec_of(session, study)
         data = {"id": exp.exp_id, "role": exp.role, "initial_state": exp.initial_state, "inputs": inputs,
-                "constants": exp.constants, "t0": exp.t0, "t_end": t_end, "t_out": exp.t_out}
+                "constants": exp.constants, "t0": exp.t0, "t_end": t_end, "t_out": exp.t_out,
+                "withdrawals": exp.withdrawals or []}
         models = request.app.state.models
         experiment = validate_experiment(spec, data, models=models)
         if body.t_grid is not None and any(t < exp.t0 for t in body.t_grid):

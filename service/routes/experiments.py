@@ -20,7 +20,13 @@ from ..schemas import (
     InputsUpdate,
     InputsVersionPublic,
 )
-from ..validation import check_past_unchanged, validate_experiment, validate_group
+from ..validation import (
+    check_past_unchanged,
+    check_past_withdrawals,
+    normalised_inputs,
+    validate_experiment,
+    validate_group,
+)
 from ._common import experiment_or_404, experiment_public, experiments_public, spec_of, wake_worker
 
 router = APIRouter(prefix="/experiments", tags=["experiments"], responses=error_responses(422))
@@ -30,7 +36,13 @@ def _fields(body: ExperimentCreate | ExperimentUpdate, exp_id: str) -> dict[str,
     data = body.model_dump()
     data["id"] = exp_id
     data["t_out"] = sorted(data["t_out"])
+    data["inputs"] = normalised_inputs(data["inputs"])  # feed profiles → pieces (what is stored)
     return data
+
+
+def _withdrawals(exp: Any) -> list[list[float]]:
+    """The core's form of a validated experiment's withdrawals (sorted, those at one time summed)."""
+    return [list(w) for w in exp.withdrawals]
 
 
 @router.post("", status_code=status.HTTP_201_CREATED, response_model=ExperimentPublic,
@@ -46,12 +58,13 @@ def create_experiment(body: ExperimentCreate, principal: WriteAuth, writer: Writ
         if store.count_experiments(session, study.id) >= settings.max_experiments_per_study:
             raise InputValidationError(f"a study holds at most {settings.max_experiments_per_study} experiments",
                                    field="id")
-        validate_experiment(spec_of(session, study), data, models=models)
+        data["withdrawals"] = _withdrawals(validate_experiment(spec_of(session, study), data, models=models))
         validate_group(study.config, data)
         revision = store.bump_revision(session, study)
         exp = Experiment(study_id=study.id, exp_id=body.id, role=body.role, initial_state=data["initial_state"],
                          inputs=data["inputs"], constants=data["constants"], t0=body.t0, t_end=body.t_end,
-                         t_out=data["t_out"], description=body.description, group_label=body.group)
+                         t_out=data["t_out"], description=body.description, group_label=body.group,
+                         withdrawals=data["withdrawals"])
         store.add_experiment(session, exp, revision)
         jobs.enqueue(session, study.id, revision)
         out = experiment_public(session, exp)
@@ -89,12 +102,14 @@ def replace_experiment(experiment_id: str, body: ExperimentUpdate, principal: Wr
                 if data[name] != getattr(exp, name):
                     raise ImmutablePastError(f"{name} cannot change once the experiment has measurements", field=name)
             check_past_unchanged(exp.inputs, data["inputs"], t_latest, exp.t0)
-        validate_experiment(spec_of(session, study), data, models=models)
+            check_past_withdrawals(exp.withdrawals or [], data["withdrawals"], t_latest)
+        data["withdrawals"] = _withdrawals(validate_experiment(spec_of(session, study), data, models=models))
         validate_group(study.config, data)
         revision = store.bump_revision(session, study)
         inputs_changed = data["inputs"] != exp.inputs
         exp.group_label = data["group"]
-        for name in ("role", "initial_state", "inputs", "constants", "t0", "t_end", "t_out", "description"):
+        for name in ("role", "initial_state", "inputs", "constants", "t0", "t_end", "t_out", "description",
+                     "withdrawals"):
             setattr(exp, name, data[name])
         exp.updated_at = utcnow()
         session.flush()
@@ -124,15 +139,20 @@ def update_inputs(experiment_id: str, body: InputsUpdate, principal: WriteAuth, 
         study = store.lock_study(session, principal.study_id)
         exp = experiment_or_404(session, study.id, experiment_id)
         _, t_latest, _ = store.experiment_stats(session, [exp.pk])[exp.pk]
-        new_inputs = {**exp.inputs, **body.inputs}
+        new_inputs = {**exp.inputs, **normalised_inputs(body.model_dump()["inputs"])}
         check_past_unchanged(exp.inputs, new_inputs, t_latest, exp.t0)
+        old_withdrawals = exp.withdrawals or []
+        withdrawals = old_withdrawals if body.withdrawals is None else body.withdrawals
+        check_past_withdrawals(old_withdrawals, withdrawals, t_latest)
         t_end = body.t_end if body.t_end is not None else exp.t_end
         data = {"id": exp.exp_id, "role": exp.role, "initial_state": exp.initial_state, "inputs": new_inputs,
-                "constants": exp.constants, "t0": exp.t0, "t_end": t_end, "t_out": exp.t_out}
-        validate_experiment(spec_of(session, study), data, models=models)
-        if new_inputs != exp.inputs or t_end != exp.t_end:
+                "constants": exp.constants, "t0": exp.t0, "t_end": t_end, "t_out": exp.t_out,
+                "withdrawals": withdrawals}
+        withdrawals = _withdrawals(validate_experiment(spec_of(session, study), data, models=models))
+        if new_inputs != exp.inputs or t_end != exp.t_end or withdrawals != old_withdrawals:
             revision = store.bump_revision(session, study)
             changed = new_inputs != exp.inputs
+            exp.withdrawals = withdrawals
             exp.inputs, exp.t_end, exp.updated_at = new_inputs, t_end, utcnow()
             session.flush()
             if changed:

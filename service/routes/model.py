@@ -182,7 +182,8 @@ def add_effect(body: EffectRequest, principal: WriteAuth, writer: WriterDep, set
                 continue
             for exp in store.list_experiments(session, study.id):
                 data = {"id": exp.exp_id, "role": exp.role, "initial_state": exp.initial_state, "inputs": exp.inputs,
-                        "constants": exp.constants, "t0": exp.t0, "t_end": exp.t_end, "t_out": exp.t_out}
+                        "constants": exp.constants, "t0": exp.t0, "t_end": exp.t_end, "t_out": exp.t_out,
+                        "withdrawals": exp.withdrawals or []}
                 try:
                     validate_experiment(new_json, data, models=request.app.state.models)
                 except InputValidationError as exc:

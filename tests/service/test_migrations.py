@@ -21,7 +21,7 @@ def test_migrations_match_models_and_are_idempotent(database_url: str) -> None:
         with engine.connect() as conn:
             diff = compare_metadata(MigrationContext.configure(conn), Base.metadata)
             assert diff == []
-            assert MigrationContext.configure(conn).get_current_revision() == "0007"
+            assert MigrationContext.configure(conn).get_current_revision() == "0008"
         tables = set(inspect(engine).get_table_names())
         assert {"studies", "api_keys", "experiments", "experiment_inputs", "measurements", "idempotency_records",
                 "model_versions", "estimates", "jobs", "online_state", "diagnostics", "designs"} <= tables

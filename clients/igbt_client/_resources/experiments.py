@@ -32,6 +32,16 @@ def _matches(existing: Experiment, body: Mapping[str, Any]) -> bool:
     return True
 
 
+def _inputs_body(inputs: Mapping[str, Any], t_end: float | None,
+                 withdrawals: Sequence[Sequence[float]] | None) -> dict[str, Any]:
+    body: dict[str, Any] = {"inputs": dict(inputs)}
+    if t_end is not None:
+        body["t_end"] = t_end
+    if withdrawals is not None:
+        body["withdrawals"] = [list(w) for w in withdrawals]
+    return body
+
+
 def _predict_body(inputs: Inputs | None, t_end: float | None, t_grid: Sequence[float] | None) -> dict[str, Any]:
     body: dict[str, Any] = {"inputs": dict(inputs or {})}
     if t_end is not None:
@@ -42,17 +52,21 @@ def _predict_body(inputs: Inputs | None, t_end: float | None, t_grid: Sequence[f
 
 
 class Experiments(SyncResource):
-    """Cultivations: initial state, piecewise-constant inputs ``[[t_start, t_end, value], …]``, constants."""
+    """Cultivations: initial state, piecewise-constant inputs ``[[t_start, t_end, value], …]`` (or feed
+    profiles ``{"accumulated": [[t, A], …]}`` / ``{"exponential": {…}}``, stored as pieces), constants,
+    sample withdrawals ``[[t, volume], …]``."""
 
     def create(self, experiment: Mapping[str, Any] | None = None, /, *, id: str | None = None,
                role: str | None = None, initial_state: Mapping[str, float] | None = None,
-               inputs: Inputs | None = None, constants: Mapping[str, float] | None = None, t0: float | None = None,
-               t_end: float | None = None, t_out: Sequence[float] | None = None,
-               description: str | None = None, group: str | None = None) -> Experiment:
+               inputs: Mapping[str, Any] | None = None, constants: Mapping[str, float] | None = None,
+               t0: float | None = None, t_end: float | None = None, t_out: Sequence[float] | None = None,
+               description: str | None = None, group: str | None = None,
+               withdrawals: Sequence[Sequence[float]] | None = None) -> Experiment:
         """``POST /experiments`` (a body mapping, keyword fields, or both; fields win).
         Raises :class:`ConflictError` (``type="already_exists"``) if the id exists."""
         body = _body(experiment, id=id, role=role, initial_state=initial_state, inputs=inputs, constants=constants,
-                     t0=t0, t_end=t_end, t_out=t_out, description=description, group=group)
+                     t0=t0, t_end=t_end, t_out=t_out, description=description, group=group,
+                     withdrawals=None if withdrawals is None else [list(w) for w in withdrawals])
         try:
             response = self._client.request("POST", "/experiments", json=body)
         except ConflictError as exc:
@@ -78,11 +92,11 @@ class Experiments(SyncResource):
         response = self._client.request("PUT", f"/experiments/{segment(experiment_id)}", json=body)
         return parse_response(Experiment, response)
 
-    def update_inputs(self, experiment_id: str, inputs: Inputs, *, t_end: float | None = None) -> Experiment:
-        """``PUT /experiments/{id}/inputs``: replace the named inputs from ``t_latest`` on (others kept)."""
-        body: dict[str, Any] = {"inputs": dict(inputs)}
-        if t_end is not None:
-            body["t_end"] = t_end
+    def update_inputs(self, experiment_id: str, inputs: Mapping[str, Any], *, t_end: float | None = None,
+                      withdrawals: Sequence[Sequence[float]] | None = None) -> Experiment:
+        """``PUT /experiments/{id}/inputs``: replace the named inputs from ``t_latest`` on (others kept);
+        ``withdrawals`` replace the stored ones (those up to ``t_latest`` must stay)."""
+        body = _inputs_body(inputs, t_end, withdrawals)
         response = self._client.request("PUT", f"/experiments/{segment(experiment_id)}/inputs", json=body)
         return parse_response(Experiment, response)
 
@@ -105,11 +119,13 @@ class AsyncExperiments(AsyncResource):
 
     async def create(self, experiment: Mapping[str, Any] | None = None, /, *, id: str | None = None,
                      role: str | None = None, initial_state: Mapping[str, float] | None = None,
-                     inputs: Inputs | None = None, constants: Mapping[str, float] | None = None,
+                     inputs: Mapping[str, Any] | None = None, constants: Mapping[str, float] | None = None,
                      t0: float | None = None, t_end: float | None = None, t_out: Sequence[float] | None = None,
-                     description: str | None = None, group: str | None = None) -> Experiment:
+                     description: str | None = None, group: str | None = None,
+                     withdrawals: Sequence[Sequence[float]] | None = None) -> Experiment:
         body = _body(experiment, id=id, role=role, initial_state=initial_state, inputs=inputs, constants=constants,
-                     t0=t0, t_end=t_end, t_out=t_out, description=description, group=group)
+                     t0=t0, t_end=t_end, t_out=t_out, description=description, group=group,
+                     withdrawals=None if withdrawals is None else [list(w) for w in withdrawals])
         try:
             response = await self._client.request("POST", "/experiments", json=body)
         except ConflictError as exc:
@@ -134,10 +150,9 @@ class AsyncExperiments(AsyncResource):
         response = await self._client.request("PUT", f"/experiments/{segment(experiment_id)}", json=body)
         return parse_response(Experiment, response)
 
-    async def update_inputs(self, experiment_id: str, inputs: Inputs, *, t_end: float | None = None) -> Experiment:
-        body: dict[str, Any] = {"inputs": dict(inputs)}
-        if t_end is not None:
-            body["t_end"] = t_end
+    async def update_inputs(self, experiment_id: str, inputs: Mapping[str, Any], *, t_end: float | None = None,
+                            withdrawals: Sequence[Sequence[float]] | None = None) -> Experiment:
+        body = _inputs_body(inputs, t_end, withdrawals)
         response = await self._client.request("PUT", f"/experiments/{segment(experiment_id)}/inputs", json=body)
         return parse_response(Experiment, response)
 
