@@ -24,12 +24,12 @@ sequential_uptake           compound     Z' →  Z' − q_Z·X·c_Z/(K_Z + c_Z)�
 inhibition_by               compound     r  →  r · K_IZ/(K_IZ + c_Z)   (on the growth rate)
 ==========================  ===========  ==================================================
 
-The last two act on a *compound* ``Z`` the model carries but no kinetics act on
-(:func:`~igbt_core.discovery.structure.inert_states`: its derivative has neither the biomass nor a
-parameter, e.g. ``Z' = 0``): ``sequential_uptake`` makes it a second substrate, consumed by the
-biomass and repressed by the first substrate ``S`` (glucose before xylose); ``inhibition_by``
-lets it inhibit a rate (furfural, acetate). Their target is the compound's state, the rate of
-``inhibition_by`` is ``options.rate`` (default: the biomass's one growth rate).
+The last two target a *compound*'s state. ``sequential_uptake`` makes a compound the model carries
+but no kinetics act on (:func:`~igbt_core.discovery.structure.inert_states`: its derivative has
+neither the biomass nor a parameter, e.g. ``Z' = 0``) a second substrate, consumed by the biomass
+and repressed by the growth substrate ``S`` (glucose before xylose). ``inhibition_by`` lets any
+state that is not the biomass, a volume, a product or already in the rate inhibit it (furfural,
+acetate, a second substrate); the rate is ``options.rate`` (default: the biomass's one growth rate).
 
 The structural analysis lives in :mod:`~igbt_core.discovery.structure`, the spec-editing helpers in
 :mod:`~igbt_core.discovery.spec_edit`, the :class:`Effect` object in :mod:`~igbt_core.discovery.effect`.
@@ -81,6 +81,7 @@ from igbt_core.discovery.structure import (
     product_states,
     substrate_states,
     symbol_or_expression,
+    volume_states,
 )
 from igbt_core.errors import SpecError
 from igbt_core.models.spec import ModelSpec, Parameter, State
@@ -279,6 +280,16 @@ def _compound(spec: ModelSpec, target: str, biomass: str) -> None:
         )
 
 
+def _inhibitor(spec: ModelSpec, target: str, biomass: str, rate: str) -> None:
+    """A compound may inhibit ``rate`` unless it is the biomass, a volume, a product (that is
+    ``product_inhibition``) or already in the rate (its substrate: ``haldane``)."""
+    if target == biomass or target in volume_states(spec) or target in product_states(spec, biomass):
+        raise SpecError(f"the biomass {biomass}, a volume or a product: not a compound that inhibits",
+                        field=f"derivatives.{target}", token=target)
+    if sp.Symbol(target, real=True) in spec.rate_expressions()[rate].free_symbols:
+        raise SpecError(f"already in rates.{rate}", field=f"derivatives.{target}", token=target)
+
+
 def _extra_parameter(spec: ModelSpec, taken: set[str], base: str, bounds: tuple[float, float], unit: str,
                      description: str) -> Parameter:
     name = unique_name(spec, base, taken)
@@ -339,10 +350,10 @@ def _inhibition_by(spec: ModelSpec, target: str, opts: dict[str, Any]) -> ModelS
     """r → r·K_I/(K_I + c_Z) for a compound Z the model carries (furfural, acetate); neutral K_I at
     its upper bound. ``options.rate``: the inhibited rate (default the biomass's growth rate)."""
     x = choose_biomass(spec, opts)
-    _compound(spec, target, x)
     r = pick(opts, "rate", [g for g, b in growth_pairs(spec) if b == x], f"growth rate of {x}")
     if r not in kinetic_rates(spec):
         raise SpecError("not a kinetic rate of the model", field="options.rate", token=r)
+    _inhibitor(spec, target, x, r)
     cz = concentration(spec, target, r)
     zsym = parse_raw(spec, cz, "options.rate")
     if isinstance(zsym, sp.Symbol) and zsym in inhibition_factors(check_rate(spec, r), spec):

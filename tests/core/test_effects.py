@@ -300,7 +300,8 @@ def test_the_new_effects_find_the_unconsumed_compounds_as_targets():
     assert EFFECTS["inhibition_by"].targets(spec) == ["Xyl", "Fur"]
     after = EFFECTS["sequential_uptake"].apply(spec, "Xyl")
     assert EFFECTS["sequential_uptake"].targets(after) == ["Fur"]  # xylose is consumed now
-    assert EFFECTS["inhibition_by"].targets(EFFECTS["inhibition_by"].apply(after, "Fur")) == []
+    assert EFFECTS["inhibition_by"].targets(after) == ["Xyl", "Fur"]  # a consumed compound may inhibit too
+    assert EFFECTS["inhibition_by"].targets(EFFECTS["inhibition_by"].apply(after, "Fur")) == ["Xyl"]
 
 
 def test_sequential_uptake_adds_glucose_repressed_xylose_consumption():
@@ -371,7 +372,9 @@ def test_both_new_effects_match_a_scipy_reference_and_are_nested():
         ("sequential_uptake", "X", None, "derivatives.X"),
         ("sequential_uptake", "mu", None, "target"),
         ("inhibition_by", "Fur", {"rate": "nope"}, "options.rate"),
-        ("inhibition_by", "Glc", None, "derivatives.Glc"),
+        ("inhibition_by", "Glc", None, "derivatives.Glc"),  # the growth substrate (haldane's case)
+        ("inhibition_by", "E", None, "derivatives.E"),  # a product (product_inhibition's case)
+        ("inhibition_by", "X", None, "derivatives.X"),
         ("inhibition_by", "Fur", {"rate": 3}, "options.rate"),
     ],
 )
