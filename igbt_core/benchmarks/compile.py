@@ -4,6 +4,8 @@
 start). ``ready_seconds``: until the sensitivity kernels are compiled too — they compile in a
 background thread while a 1000-sample screening runs, as in the service. ``cached_seconds``: the
 same variant in a fresh process (kernels loaded from disk), states and sensitivities.
+``ready_cpu_seconds``: CPU seconds of this process (all threads) until ready — the figure least
+sensitive to other work on a shared machine.
 
 Baseline, in the same run: the previous kernel representation (``backend="numba"``: numba types
 every statement, directional second derivatives as whole expressions), a different never-seen
@@ -49,7 +51,7 @@ def time_ready(spec: ModelSpec, screening: int = 1000, backend: str | None = Non
     from igbt_core.study.casestudy import case_study, experiments
 
     exps = experiments()
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     compiled = compile_system(spec.to_symbolic(), backend)
     simulate(compiled, np.array(spec.lower_bounds), exps[:1], constants=spec.constants)
     states = time.perf_counter() - t0
@@ -58,7 +60,8 @@ def time_ready(spec: ModelSpec, screening: int = 1000, backend: str | None = Non
     simulate(compiled, P, exps, constants=spec.constants)
     screened = time.perf_counter() - t0
     simulate(compiled, np.array(spec.lower_bounds), exps[:1], constants=spec.constants, sensitivities=True)
-    return {"states_ready": states, "screened": screened, "ready": time.perf_counter() - t0}
+    ready = time.perf_counter() - t0
+    return {"states_ready": states, "screened": screened, "ready": ready, "ready_cpu": time.process_time() - c0}
 
 
 def _cached_in_fresh_process(nonce: int, backend: str) -> dict[str, float]:
@@ -92,13 +95,14 @@ def bench_compile(repeats: int = 3, baseline: bool = True) -> dict[str, Any]:
     cached = {b: _cached_in_fresh_process(nonces[b][0], b) for b in backends}
 
     def summary(b: str) -> dict[str, Any]:
-        med = {k: float(np.median([r[k] for r in runs[b]])) for k in ("states_ready", "screened", "ready")}
+        med = {k: float(np.median([r[k] for r in runs[b]])) for k in ("states_ready", "screened", "ready", "ready_cpu")}
         return {
             "backend": b,
             "states_ready_seconds": med["states_ready"],
             "screening_1000_done_seconds": med["screened"],
             "ready_seconds": med["ready"],
             "ready_seconds_runs": [r["ready"] for r in runs[b]],
+            "ready_cpu_seconds": med["ready_cpu"],  # this process, all threads: less sensitive to load
             "states_ready_seconds_runs": [r["states_ready"] for r in runs[b]],
             "cached_seconds": cached[b]["ready"],
         }
@@ -111,4 +115,5 @@ def bench_compile(repeats: int = 3, baseline: bool = True) -> dict[str, Any]:
         out["baseline"] = base
         out["speedup_ready"] = base["ready_seconds"] / out["ready_seconds"]
         out["speedup_states_ready"] = base["states_ready_seconds"] / out["states_ready_seconds"]
+        out["speedup_ready_cpu"] = base["ready_cpu_seconds"] / out["ready_cpu_seconds"]
     return out
