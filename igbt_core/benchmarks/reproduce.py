@@ -6,8 +6,8 @@ settings each, 26 in all) with ``runs`` seeds ``0 … runs−1`` each, run throu
 process so both have the same machine:
 
 * **current**: the library's settings (TRF ``x_scale = 1`` in log10, the longest tasks first);
-* **baseline**: the same tasks with the settings before issue 15 (``x_scale = "jac"``, tasks in
-  the order they are planned).
+* **baseline**: the same tasks with the settings before issue 15 (``x_scale = "jac"``, an exact
+  Jacobian at every point, tasks in the order they are planned).
 
 Reported per variant: tasks, wall seconds, CPU seconds (this process and its workers,
 ``getrusage``), per-setting mean task seconds and N_eval, and ``extrapolated_grid_wall_seconds``:
@@ -37,7 +37,7 @@ from typing import Any
 
 __all__ = ["bench_reproduce", "lpt_makespan"]
 
-BASELINE_SOLVER: dict[str, Any] = {"x_scale": "jac"}
+BASELINE_SOLVER: dict[str, Any] = {"x_scale": "jac", "jacobian_every": 1}
 GRID_RUNS = 100
 SUCCESS_GAP = 1e-4
 
@@ -156,7 +156,7 @@ def bench_reproduce(
         base = None
         if baseline:
             if progress:
-                progress("baseline: the same tasks with x_scale='jac', in planned order")
+                progress("baseline: the same tasks with x_scale='jac', exact Jacobians, in planned order")
             base = _variant(root / "baseline", common, workers, cores, solver=BASELINE_SOLVER, order="submitted")
     result: dict[str, Any] = {
         "tasks": current["tasks"],

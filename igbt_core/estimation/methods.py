@@ -45,6 +45,9 @@ class MethodConfig:
     margin: float = 0.0
     min_log10_width: float = 0.0
     x_scale: float | str = 1.0  # the local solver's variable scaling in log10 ("jac": scipy's, before issue 15)
+    # exact sensitivity Jacobian every k-th TRF step, Broyden updates between (1: always exact; k > 1 is
+    # cheaper per run but spends more Φ evaluations, so it would distort N_eval and matched budgets)
+    jacobian_every: int = 1
 
     def __post_init__(self) -> None:
         if self.tightening not in (None, "joint", "ig"):
@@ -55,7 +58,7 @@ class MethodConfig:
             raise ValueError("bound tightening needs n_sim ≥ 1")
         if not (self.x_scale == "jac" or (isinstance(self.x_scale, int | float) and self.x_scale > 0)):
             raise ValueError("x_scale must be 'jac' or a positive number")
-        for name in ("n_best", "n_ref", "n_pop", "n_gen", "max_nfev"):
+        for name in ("n_best", "n_ref", "n_pop", "n_gen", "max_nfev", "jacobian_every"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be ≥ 1")
 
@@ -176,7 +179,8 @@ def identify(
     if cfg.refinement == "multistart":
         starts = lhs_starts(cfg.n_ref, lo, hi, rng)
         ref = multistart(
-            problem, starts, lo, hi, solver=cfg.solver, max_nfev=cfg.max_nfev, budget=budget, x_scale=cfg.x_scale
+            problem, starts, lo, hi, solver=cfg.solver, max_nfev=cfg.max_nfev, budget=budget, x_scale=cfg.x_scale,
+            jacobian_every=cfg.jacobian_every,
         )
     else:
         ref = ga_hybrid(
@@ -190,6 +194,7 @@ def identify(
             max_nfev=cfg.max_nfev,
             budget=budget,
             x_scale=cfg.x_scale,
+            jacobian_every=cfg.jacobian_every,
         )
     screen_best = history[0][1] if history else float("inf")
     history += [(n_screen + n, min(phi, screen_best)) for n, phi in ref.history]

@@ -18,6 +18,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 from scipy.optimize import differential_evolution, least_squares, minimize
@@ -94,6 +95,63 @@ def non_finite_residuals_message(problem: Problem, out: tuple[np.ndarray, np.nda
     return f"residuals are not finite at {bad.size} measurement(s): {'; '.join(parts)}{more}"
 
 
+class _TrfResiduals:
+    """``fun``/``jac`` of one TRF run with evaluation accounting (``counts``, ``tracker``, ``cap``).
+
+    ``every == 1``: TRF asks for jac(x) at almost every point it evaluates (measured: 515 of 553),
+    so one sensitivity simulation serves both; the states step exactly as in a state-only run.
+    ``every == k > 1``: r from a state-only simulation; at an accepted point J is exact on every
+    k-th call (and on the first, or after a failed simulation), else J + (Δr − J Δx) Δxᵀ / ΔxᵀΔx."""
+
+    def __init__(self, problem: Problem, tracker: Tracker, cap: int, counts: dict[str, int], every: int) -> None:
+        if every < 1:
+            raise ValueError("jacobian_every must be ≥ 1")
+        self.problem, self.tracker, self.cap, self.counts, self.every = problem, tracker, cap, counts, every
+        self.last_key = b""
+        self.last_out: tuple[np.ndarray, np.ndarray] | None = None  # (r, J) or (r, empty) of the last point
+        self.accepted = 0
+        self.J: np.ndarray | None = None
+        self.x_prev: np.ndarray | None = None
+        self.r_prev: np.ndarray | None = None
+
+    def fun(self, x: np.ndarray) -> np.ndarray:
+        if self.counts["f"] >= self.cap:
+            raise _BudgetExhaustedError
+        self.counts["f"] += 1
+        p = self.problem
+        if self.every == 1:
+            out = p.residuals_and_jacobian(x)
+        else:
+            sim = p.simulate(10.0 ** np.asarray(x, dtype=float))
+            out = (p.residuals_from(sim.y)[0], np.empty((0, 0))) if sim.feasible[0] else None
+        self.last_key, self.last_out = x.tobytes(), out
+        if out is None:
+            self.tracker.record(x, math.inf)
+            return np.full(p.n_measurements, _PENALTY)
+        r = out[0]
+        self.tracker.record(x, float(r @ r))
+        return r
+
+    def jac(self, x: np.ndarray) -> np.ndarray:
+        self.counts["j"] += 1
+        here = self.last_out if x.tobytes() == self.last_key else None
+        if self.every == 1:
+            out = here if here is not None else self.problem.residuals_and_jacobian(x)
+            return out[1] if out is not None else np.zeros((self.problem.n_measurements, x.size))
+        self.accepted += 1
+        r = here[0] if here is not None else None
+        J, x_prev, r_prev = self.J, self.x_prev, self.r_prev
+        dx = x - x_prev if x_prev is not None else np.zeros_like(x)
+        if J is not None and r is not None and r_prev is not None and self.accepted % self.every and dx @ dx > 0:
+            J = J + np.outer((r - r_prev) - J @ dx, dx) / float(dx @ dx)
+        else:
+            out = self.problem.residuals_and_jacobian(x)
+            J = out[1] if out is not None else np.zeros((self.problem.n_measurements, x.size))
+            r = out[0] if out is not None else None
+        self.J, self.x_prev, self.r_prev = J, np.array(x, dtype=float), r
+        return J
+
+
 def _best_or(tracker: Tracker, x0: np.ndarray) -> np.ndarray:
     return tracker.best_x if tracker.best_x is not None else x0
 
@@ -109,8 +167,15 @@ def local_refine(
     max_nfev: int = 200,
     tol: float = 1e-8,
     x_scale: float | str = "jac",
+    jacobian_every: int = 1,
 ) -> LocalRun:
     """One local run from ``x0`` (log10) within [lower, upper] (log10).
+
+    ``jacobian_every`` (TRF only): 1 computes r and J from one forward-sensitivity simulation at
+    every evaluated point; k > 1 evaluates r by a state-only simulation (≈ 7× cheaper on the case
+    study), computes the exact J at every k-th accepted point and updates it by Broyden's rank-1
+    formula in between, then finishes with exact Jacobians from where that run stopped (so it
+    terminates on the same tests). See :class:`_TrfResiduals`.
 
     ``x_scale`` is the TRF's variable scaling: ``"jac"`` (scipy's column norms of the Jacobian) or
     a number (every log10 θ on one scale: the variables are already decades). On the case study
@@ -127,48 +192,30 @@ def local_refine(
     cap = min(max_nfev, tracker.remaining())
     if cap <= 0:
         return LocalRun(x0, x0, math.inf, 0, 0, "budget exhausted")
-
-    last: dict[bytes, tuple[np.ndarray, np.ndarray] | None] = {}
-
-    def fun(x: np.ndarray) -> np.ndarray:
-        if counts["f"] >= cap:
-            raise _BudgetExhaustedError
-        counts["f"] += 1
-        # TRF asks for jac(x) at almost every point it evaluates (measured: 515 of 553), so one
-        # sensitivity simulation serves both; the states step exactly as in a state-only run
-        out = problem.residuals_and_jacobian(x)
-        last.clear()
-        last[x.tobytes()] = out
-        if out is None:
-            tracker.record(x, math.inf)
-            return np.full(problem.n_measurements, _PENALTY)
-        r = out[0]
-        tracker.record(x, float(r @ r))
-        return r
-
-    def jac(x: np.ndarray) -> np.ndarray:
-        counts["j"] += 1
-        key = x.tobytes()
-        out = last[key] if key in last else problem.residuals_and_jacobian(x)
-        if out is None:
-            return np.zeros((problem.n_measurements, x.size))
-        return out[1]
+    res_fn = _TrfResiduals(problem, tracker, cap, counts, jacobian_every)
 
     status = "converged"
     if solver == "least_squares":
-        try:
-            res = least_squares(
-                fun,
-                x0,
-                jac=jac,
+
+        def trf(start: np.ndarray, nfev: int) -> Any:
+            return least_squares(
+                res_fn.fun,
+                start,
+                jac=res_fn.jac,
                 bounds=(lo_eff, hi_eff),
                 method="trf",
                 x_scale=x_scale,
                 xtol=tol,
                 ftol=tol,
                 gtol=tol,
-                max_nfev=cap,
+                max_nfev=nfev,
             )
+
+        try:
+            res = trf(x0, cap)
+            if jacobian_every > 1 and not np.all(res.fun == _PENALTY) and counts["f"] < cap:
+                res_fn.every = 1  # the last steps on exact Jacobians: same termination as without reuse
+                res = trf(res.x, cap - counts["f"])
             x, status, phi = res.x, str(res.message), 2.0 * float(res.cost)
             if np.all(res.fun == _PENALTY):
                 phi = math.inf
@@ -177,7 +224,7 @@ def local_refine(
         except ValueError as exc:  # scipy: "Residuals are not finite in the initial point"
             if "not finite" not in str(exc):
                 raise
-            raise ValueError(non_finite_residuals_message(problem, next(iter(last.values()), None))) from None
+            raise ValueError(non_finite_residuals_message(problem, res_fn.last_out)) from None
     elif solver == "gradient":
 
         def fg(x: np.ndarray) -> tuple[float, np.ndarray]:
@@ -220,6 +267,7 @@ def multistart(
     budget: int | None = None,
     tracker: Tracker | None = None,
     x_scale: float | str = "jac",
+    jacobian_every: int = 1,
 ) -> RefinementResult:
     """Local runs from each row of ``starts`` (log10), best kept (M1, M3, M5)."""
     t0 = time.perf_counter()
@@ -228,7 +276,8 @@ def multistart(
     for x0 in np.atleast_2d(starts):
         if tracker.remaining() <= 0:
             break
-        runs.append(local_refine(problem, x0, lower, upper, tracker, solver=solver, max_nfev=max_nfev, x_scale=x_scale))
+        runs.append(local_refine(problem, x0, lower, upper, tracker, solver=solver, max_nfev=max_nfev,
+                                 x_scale=x_scale, jacobian_every=jacobian_every))
     best = min(runs, key=lambda r: r.phi) if runs else None
     x = best.x if best is not None else np.asarray(starts)[0]
     return RefinementResult(
@@ -259,6 +308,7 @@ def ga_hybrid(
     max_nfev: int = 200,
     budget: int | None = None,
     x_scale: float | str = "jac",
+    jacobian_every: int = 1,
 ) -> RefinementResult:
     """Population search over [lower, upper] (log10), then local refinement of the best (M2, M4, M6).
 
@@ -298,7 +348,10 @@ def ga_hybrid(
         atol=0.0,
     )
     start = tracker.best_x if tracker.best_x is not None else init[0]
-    run = local_refine(problem, start, lo, hi, tracker, solver=solver, max_nfev=max_nfev, x_scale=x_scale)
+    run = local_refine(
+        problem, start, lo, hi, tracker, solver=solver, max_nfev=max_nfev, x_scale=x_scale,
+        jacobian_every=jacobian_every,
+    )
     best_x, best_phi = (run.x, run.phi) if run.phi <= tracker.best_phi else (tracker.best_x, tracker.best_phi)
     return RefinementResult(
         x=np.asarray(best_x),
