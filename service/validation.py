@@ -87,8 +87,8 @@ def validate_experiment(spec_json: Mapping[str, Any], data: Mapping[str, Any], *
             t_out=tuple(sorted(data.get("t_out", ()))), inputs={k: [list(p) for p in v] for k, v in
                                                                 data["inputs"].items()},
             constants=dict(data["constants"]), t0=float(data.get("t0", 0.0)),
-        )
             withdrawals=[list(w) for w in data.get("withdrawals") or ()],
+        )
         try:
             initial_state_vector(system, exp)
         except ExperimentError as exc:  # a state added by an effect (lag's a_X) has a default initial value
