@@ -23,7 +23,7 @@ import json
 import math
 import time
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -31,6 +31,7 @@ import numpy as np
 
 from igbt_core.estimation.config import StudyConfig
 from igbt_core.estimation.estimate import Estimate
+from igbt_core.estimation.metrics import nrmse as nrmse_eq23
 from igbt_core.estimation.online import reidentify
 from igbt_core.estimation.problem import Measurement
 from igbt_core.models.spec import ModelSpec
@@ -84,15 +85,24 @@ def apparent_growth_rate(well: bl.Well, offset: float = 0.0, t_min: float = 0.0)
     return float(np.polyfit(well.t[keep], np.log(pseudo[keep]), 1)[0])
 
 
-def independent(wells: Sequence[bl.Well], offset: float) -> dict[str, Any]:
-    """Per well and per strain (mean, SD): the apparent growth rates and the feed's set rate."""
-    rows: list[dict[str, Any]] = [{"well": w.id, "group": w.group, "feed_mu": feed_rate(w)[1],
-             "apparent_mu_raw": apparent_growth_rate(w), "apparent_mu_offset": apparent_growth_rate(w, offset)}
-            for w in wells]
+def independent(wells: Sequence[bl.Well], offset: float, joint_fit: Fit | None = None) -> dict[str, Any]:
+    """Per well and per strain (mean, SD): the apparent growth rates and the feed's set rate; with
+    ``joint_fit``, also the same transformation and regression applied to the fit's predicted
+    scatter (``apparent_mu_model``: the growth rate the fitted Monod model realises over the
+    feeding phase, comparable with the data's, unlike μ_max)."""
+    predicted = _predict(joint_fit, wells) if joint_fit is not None else {}
+    rows: list[dict[str, Any]] = []
+    for w in wells:
+        row = {"well": w.id, "group": w.group, "feed_mu": feed_rate(w)[1],
+               "apparent_mu_raw": apparent_growth_rate(w), "apparent_mu_offset": apparent_growth_rate(w, offset)}
+        if w.id in predicted:
+            row["apparent_mu_model"] = apparent_growth_rate(replace(w, scatter=predicted[w.id]), offset)
+        rows.append(row)
+    keys = [k for k in ("feed_mu", "apparent_mu_raw", "apparent_mu_offset", "apparent_mu_model") if k in rows[0]]
     by_group: dict[str, dict[str, Any]] = {}
     for g in sorted({r["group"] for r in rows}):
         mine = [r for r in rows if r["group"] == g]
-        by_group[g] = {k: _mean_sd([r[k] for r in mine]) for k in ("feed_mu", "apparent_mu_raw", "apparent_mu_offset")}
+        by_group[g] = {k: _mean_sd([r[k] for r in mine]) for k in keys}
     return {"offset_subtracted": offset, "wells": rows, "groups": by_group}
 
 
@@ -155,7 +165,9 @@ def _fit_json(f: Fit) -> dict[str, Any]:
     e = f.estimate
     return {"status": str(e.status), "objective": e.objective, "n_measurements": e.n_measurements,
             "nrmse_mean": e.nrmse_mean, "seconds": f.seconds, "parameters": _parameters(e),
-            "nrmse": {k: dict(v) for k, v in e.nrmse.items()}, "timings": dict(e.timings)}
+            "nrmse": {k: dict(v) for k, v in e.nrmse.items()}, "timings": dict(e.timings),
+            "m_id": None if e.m_id is None else {"parameters": list(e.m_id.parameters),
+                                                 "matrix": e.m_id.matrix.tolist(), "assumption": e.m_id.assumption}}
 
 
 def joint(wells: Sequence[bl.Well], **settings: Any) -> tuple[Fit, dict[str, Any]]:
@@ -216,7 +228,7 @@ def held_out(wells: Sequence[bl.Well], rng: np.random.Generator, per_strain: int
         pred_half = np.sqrt(half**2 + (Z95 * sigma) ** 2)
         in_conf = (w.scatter >= lo) & (w.scatter <= hi)
         in_pred = np.abs(w.scatter - y) <= pred_half
-        nrmse = float(np.sqrt(np.mean((y - w.scatter) ** 2)) / np.ptp(w.scatter))
+        nrmse = nrmse_eq23(y, w.scatter)
         per_well[w.id] = {"group": w.group, "nrmse": nrmse, "coverage_confidence": float(in_conf.mean()),
                           "coverage_prediction": float(in_pred.mean()),
                           "mean_residual": float(np.mean(w.scatter - y))}
@@ -228,53 +240,51 @@ def held_out(wells: Sequence[bl.Well], rng: np.random.Generator, per_strain: int
             "coverage_confidence": inside_conf / n, "coverage_prediction": inside_pred / n}
 
 
-def per_well(wells: Sequence[bl.Well], joint_fit: dict[str, Any], **settings: Any) -> dict[str, Any]:
-    """Each well fitted alone; the per-strain spread of μ_max (and the shared parameters' spread
-    over all wells) against the joint fit's CIs."""
-    rows: dict[str, dict[str, Any]] = {}
-    for w in wells:
-        f = fit(study_config(None, **settings), experiments_of([w], grouped=False), measurements_of([w]))
-        rows[w.id] = {"group": w.group, "seconds": f.seconds, "nrmse_mean": f.estimate.nrmse_mean,
-                      "parameters": {k: p.value for k, p in f.estimate.parameters.items()},
-                      "log10_sd": {k: p.log10_sd for k, p in f.estimate.parameters.items()}}
-    joint_params = joint_fit["parameters"]
-    compare: dict[str, Any] = {}
-    for name in bl.model_json()["parameters"]:
-        p = name["name"]
-        for g in sorted({w.group for w in wells}) if p == "mu_max" else [None]:
-            key = f"{p}__{g}" if g else p
-            values = [r["parameters"][p] for r in rows.values() if g is None or r["group"] == g]
-            ref = joint_params.get(key, {})
-            ci = ref.get("ci95")
-            inside = [bool(ci and ci[0] <= v <= ci[1]) for v in values]
-            compare[key] = {"joint": ref.get("value"), "joint_ci95": ci,
-                            "per_well_median": float(np.median(values)),
-                            "per_well_range": [float(min(values)), float(max(values))],
-                            "per_well_log10_sd": float(np.std(np.log10(values), ddof=1)),
-                            "joint_log10_sd": ref.get("log10_sd"),
-                            "fraction_inside_joint_ci": float(np.mean(inside))}
-    return {"wells": rows, "against_joint": compare}
+def per_well(wells: Sequence[bl.Well], joint_fit: Fit, **settings: Any) -> dict[str, Any]:
+    """Each well fitted alone (``replicates.separate_fits``: μ_max and the calibration its own),
+    and the spread of the per-well estimates against the joint CIs (``replicate_scatter``: per
+    strain for μ_max, over all wells for the shared parameters)."""
+    from igbt_core.estimation.replicates import replicate_scatter, separate_fits
+
+    t0 = time.perf_counter()
+    separate = separate_fits(study_config(None, **settings), experiments_of(wells, grouped=False),
+                             measurements_of(wells))
+    seconds = time.perf_counter() - t0
+    rows = replicate_scatter(joint_fit.estimate.parameters, {k: e.parameters for k, e in separate.items()},
+                             {w.id: w.group for w in wells}, joint_fit.config.per_group)
+    return {
+        "seconds": seconds,
+        "wells": {k: {"group": next(w.group for w in wells if w.id == k), "status": str(e.status),
+                      "nrmse_mean": e.nrmse_mean, "parameters": {n: p.value for n, p in e.parameters.items()},
+                      "log10_sd": {n: p.log10_sd for n, p in e.parameters.items()}} for k, e in separate.items()},
+        "against_joint": {r.joint_name: {"group": r.group, "joint": r.joint_value, "joint_ci95": r.joint_ci95,
+                                         "joint_log10_sd": r.joint_log10_sd, "values": list(r.values),
+                                         "sd_between_log10": r.sd_between, "inside_ci": r.inside_ci, "n": r.n,
+                                         "excess": r.excess} for r in rows},
+    }
 
 
 # ----------------------------------------------------------------------------------- the run
-def run(out: Path, *, seed: int = 0, parts: Sequence[str] = ("joint", "held_out", "independent", "per_well"),
+def run(out: Path, *, seed: int = 0, parts: Sequence[str] = ("joint", "independent", "held_out", "per_well"),
         n_sim: int = 200, n_ref: int = 3) -> dict[str, Any]:
+    """Compute ``parts`` and write them into ``out`` (JSON; the other parts already there are kept)."""
     wells = bl.load_wells()
     settings = {"n_sim": n_sim, "n_ref": n_ref, "seed": seed}
     result: dict[str, Any] = json.loads(out.read_text()) if out.exists() else {}
     result["settings"] = settings | {"feed_every": bl.FEED_EVERY}
-    if "joint" in parts:
-        _, result["joint"] = joint(wells, **settings)
+    joint_fit = None
+    if "joint" in parts or "per_well" in parts:
+        joint_fit, result["joint"] = joint(wells, **settings)
         _write(out, result)
     offset = (result.get("joint", {}).get("parameters", {}).get("offset", {}) or {}).get("value")
     if "independent" in parts:
-        result["independent"] = independent(wells, float(offset) if offset else 0.0)
+        result["independent"] = independent(wells, float(offset) if offset else 0.0, joint_fit)
         _write(out, result)
     if "held_out" in parts:
         result["held_out"] = held_out(wells, np.random.default_rng(seed), **settings)
         _write(out, result)
-    if "per_well" in parts and "joint" in result:
-        result["per_well"] = per_well(wells, result["joint"], **settings)
+    if "per_well" in parts and joint_fit is not None:
+        result["per_well"] = per_well(wells, joint_fit, **settings)
         _write(out, result)
     return result
 
@@ -295,7 +305,8 @@ def _json_default(value: Any) -> Any:
 def main(argv: Sequence[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--out", default="docs/results/biolector.json")
-    p.add_argument("--parts", default="joint,independent,held_out,per_well")
+    p.add_argument("--parts", default="joint,independent,held_out,per_well",
+                   help="comma-separated: joint, independent, held_out, per_well")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--nsim", type=int, default=200)
     p.add_argument("--nref", type=int, default=3)

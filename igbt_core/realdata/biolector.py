@@ -236,10 +236,15 @@ def study_json(noise: ReplicateNoise, groups: Sequence[str]) -> dict[str, Any]:
     }
 
 
-def measurement_rows(well: Well, *, with_do: bool = False) -> list[list[Any]]:
-    rows = [[well.id, repr(float(t)), SCATTER, repr(float(y))] for t, y in zip(well.t, well.scatter, strict=True)]
+def measurement_rows(well: Well, noise: ReplicateNoise, *, with_do: bool = False) -> list[list[Any]]:
+    """``experiment_id,time,output,value,sigma`` rows; σ is the noise model's at the reading (so
+    tools that take no study config, such as ``igbt diagnose``, weight as the study does). DO % has
+    no noise model of its own: σ = 2 % + 1 (a stated guess), and it is not a model output."""
+    rows = [[well.id, repr(float(t)), SCATTER, repr(float(y)), repr(round(float(noise.a * abs(y) + noise.b), 6))]
+            for t, y in zip(well.t, well.scatter, strict=True)]
     if with_do:
-        rows += [[well.id, repr(float(t)), DO, repr(float(y))] for t, y in zip(well.t, well.do, strict=True)]
+        rows += [[well.id, repr(float(t)), DO, repr(float(y)), repr(round(float(0.02 * abs(y) + 1.0), 6))]
+                 for t, y in zip(well.t, well.do, strict=True)]
     return rows
 
 
@@ -263,9 +268,9 @@ def write_example(out: Path, *, wells: Sequence[str] | None = None, with_do: boo
         (out / name).write_text(text + "\n")
     with (out / "measurements.csv").open("w", newline="") as fh:
         writer = csv.writer(fh)
-        writer.writerow(["experiment_id", "time", "output", "value"])
+        writer.writerow(["experiment_id", "time", "output", "value", "sigma"])
         for w in chosen:
-            writer.writerows(measurement_rows(w, with_do=with_do))
+            writer.writerows(measurement_rows(w, noise, with_do=with_do))
     n_meas = sum(w.t.size * (2 if with_do else 1) for w in chosen)
     summary = (f"{len(chosen)} BioLector wells of pseudobatch ({len(groups)} strains as groups), {n_meas} "
                f"light-scatter readings, {sum(len(w.withdrawals) for w in chosen)} withdrawals; noise "

@@ -117,8 +117,9 @@ def _dataset_problem(args: argparse.Namespace) -> Any:
         config = StudyConfig.from_json({k: v for k, v in raw.items() if k != "model"}, model=spec)
     fit = {e.id for e in ds.experiments if e.role == "fit"}
     meas = [m for m in ds.measurements if m.experiment_id in fit]
-    with argument("dataset"):
-        return Problem(spec, [e for e in ds.experiments if e.role == "fit"], meas, config.noise)
+    with argument("dataset"):  # per_group: the expanded model and the experiments' group indicators
+        exps = config.assign_groups([e for e in ds.experiments if e.role == "fit"])
+        return Problem(config.model, exps, meas, config.noise)
 
 
 def _cmd_fit(args: argparse.Namespace) -> int:

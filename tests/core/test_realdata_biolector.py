@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import csv
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -201,3 +202,48 @@ def dataclasses_replace(w, **changes):
     import dataclasses
 
     return dataclasses.replace(w, **changes)
+
+
+# ------------------------------------------------------------------ the CLI on the example's directory
+@pytest.fixture(scope="module")
+def two_wells(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("biolector") / "two"
+    bl.write_example(out, wells=["C01", "C03"])
+    return out
+
+
+def test_sigma_column_is_the_study_noise_model(two_wells):
+    study = json.loads((two_wells / "study.json").read_text())
+    a, b = study["noise"]["a"]["scatter"], study["noise"]["b"]["scatter"]
+    with (two_wells / "measurements.csv").open() as fh:
+        rows = list(csv.DictReader(fh))
+    assert len(rows) == 712
+    for r in rows[::50]:
+        assert float(r["sigma"]) == pytest.approx(a * abs(float(r["value"])) + b, abs=1e-6)
+
+
+def test_igbt_fit_on_the_example_directory_estimates_mu_max_per_strain(two_wells, capsys):
+    from service.cli import main
+
+    rc = main(["fit", "--dataset", str(two_wells), "--model", str(two_wells / "model.json"),
+               "--config", str(two_wells / "study.json"), "--method", "M5", "--nsim", "40", "--nref", "1", "--json"])
+    assert rc == 0
+    out = json.loads(capsys.readouterr().out)
+    assert set(out["parameters"]) == {"mu_max__s1", "mu_max__s2", "K_S", "Y_XS", "gain", "offset"}
+    assert all(v > 0 for v in out["parameters"].values())
+    assert out["objective"] < 2 * 712  # the replicate noise model is wider than one well's misfit
+
+
+@pytest.mark.slow
+def test_igbt_diagnose_on_the_example_directory(tmp_path, capsys):
+    """Two wells of one strain (the plain model has one μ_max): the diagnosis runs on the
+    directory as on any dataset and finds the residuals correlated in time."""
+    from service.cli import main
+
+    out = tmp_path / "s1"
+    bl.write_example(out, wells=["C01", "C02"])
+    rc = main(["diagnose", str(out), "--model", str(out / "model.json"), "--nsim", "50", "--nref", "2", "--json"])
+    assert rc == 0
+    report = json.loads(capsys.readouterr().out)
+    assert report["candidates"], report
+    assert "runs test" in report["summary"]
