@@ -107,7 +107,8 @@ def check_report(
         "model": spec.name,
         "description": spec.description,
         "states": [{"name": s.name, "unit": s.unit, "nonnegative": s.nonnegative, "description": s.description}
-                   for s in spec.states],
+                   | ({"intensive": True} if s.intensive else {}) for s in spec.states],
+        **({"volume": spec.volume} if spec.volume is not None else {}),  # written only when set, like to_json
         "parameters": [{"name": p.name, "lower": p.lower, "upper": p.upper, "unit": p.unit, "scale": p.scale,
                         "nominal": p.nominal, "description": p.description} for p in spec.parameters],
         "inputs": list(spec.inputs),
@@ -141,7 +142,7 @@ def _cmd_check(args: argparse.Namespace) -> int:
 # ------------------------------------------------------------------------------------ human
 def _human(d: dict[str, Any]) -> str:
     lines = [f"model {d['model']}: valid", *([f"  {d['description']}"] if d["description"] else []), ""]
-    lines += _section("states", _state_lines(d["states"]))
+    lines += _section("states", _state_lines(d["states"]) + _withdrawal_lines(d))
     lines += _section("parameters", _parameter_lines(d["parameters"]))
     lines += _section("inputs", d["inputs"] or ["none"])
     lines += _section("constants", [f"{k} = {v:g}" for k, v in d["constants"].items()] or ["none"])
@@ -170,6 +171,17 @@ def _state_lines(states: list[dict[str, Any]]) -> list[str]:
     u = max(len(s["unit"] or "-") for s in states)
     return [f"{s['name']:<{w}}  {s['unit'] or '-':<{u}}  {'' if s['nonnegative'] else '(may be negative) '}"
             f"{s['description']}".rstrip() for s in states]
+
+
+def _withdrawal_lines(d: dict[str, Any]) -> list[str]:
+    """What a sample withdrawal does in this model (nothing is printed for a model without a volume)."""
+    if d.get("volume") is None:
+        return []
+    others = [s for s in d["states"] if s["name"] != d["volume"]]
+    scaled = [s["name"] for s in others if not s.get("intensive")]
+    kept = [s["name"] for s in others if s.get("intensive")]
+    return [f"volume {d['volume']}: a withdrawal scales {', '.join(scaled) or 'no state'} by 1 - v/{d['volume']}"
+            + (f" and leaves {', '.join(kept)} (intensive)" if kept else "")]
 
 
 def _parameter_lines(params: list[dict[str, Any]]) -> list[str]:

@@ -123,3 +123,22 @@ def test_past_withdrawals_are_immutable_and_future_ones_can_change(database_url:
         assert fed.json()["inputs"]["F"][1] == pytest.approx([6.0, 12.0, 0.1])
         assert fed.json()["withdrawals"] == [[3.0, 0.1], [10.0, 0.2]]
     app.state.engine.dispose()
+
+
+
+def test_igbt_model_check_shows_the_volume_and_names_a_bad_one(tmp_path, capsys) -> None:  # type: ignore[no-untyped-def]
+    import json
+
+    from service.cli import main
+
+    good, bad = tmp_path / "good.json", tmp_path / "bad.json"
+    good.write_text(json.dumps(SPEC))
+    bad.write_text(json.dumps(SPEC | {"volume": "W"}))
+    assert main(["model", "check", str(good)]) == 0
+    assert "volume V: a withdrawal scales S, X by 1 - v/V and leaves O (intensive)" in capsys.readouterr().out
+    assert main(["model", "check", "--json", str(good)]) == 0
+    as_json = json.loads(capsys.readouterr().out)
+    assert as_json["volume"] == "V" and as_json["states"][3]["intensive"] is True
+    assert main(["model", "check", str(bad)]) == 2
+    err = capsys.readouterr().err
+    assert "volume" in err and "Traceback" not in err
