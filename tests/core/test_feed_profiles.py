@@ -143,3 +143,14 @@ def test_bad_profiles_name_the_field(profile, field):
         experiment_from_body({"id": "e", "initial_state": {"V": 1.0}, "t_end": 10.0, "inputs": {"F": profile}},
                              "experiments[0]")
     assert err.value.field == f"experiments[0].{field}"
+
+
+def test_a_dataset_with_profiles_and_withdrawals_round_trips(tmp_path):
+    from igbt_core.estimation.problem import Measurement
+    from igbt_core.study.dataset import load_dataset, save_dataset
+
+    exp = Experiment(id="w1", initial_state={"V": 1.0}, t_end=10.0, withdrawals=((5.0, 0.1),),
+                     inputs={"F": {"exponential": {"t_start": 1.0, "t_end": 9.0, "rate": 0.1, "mu": 0.05}}})
+    save_dataset(tmp_path, [exp], [Measurement("w1", 2.0, "vol", 1.05)])
+    again = load_dataset(tmp_path).experiments[0]
+    assert again.inputs == exp.inputs and again.withdrawals == ((5.0, 0.1),)

@@ -84,6 +84,47 @@ def test_exponential_growth_with_withdrawals_matches_the_closed_form():
     np.testing.assert_allclose(res.dy[0, 0, :, names.index("m_X"), 0], t * m_x, rtol=1e-8, atol=1e-12)
 
 
+#: the same with evaporation V' = −k·V, so V(t⁻) of a withdrawal depends on k and the jump's m·v/V²·S_V term counts
+EVAPORATING = ModelSpec.from_json({
+    "name": "growth_evaporating",
+    "volume": "V",
+    "states": [{"name": "X", "unit": "g"}, {"name": "V", "unit": "L"}],
+    "parameters": [{"name": "mu", "lower": 0.01, "upper": 2.0}, {"name": "k", "lower": 0.001, "upper": 1.0}],
+    "derivatives": {"X": "mu*X", "V": "-k*V"},
+    "outputs": {"m_X": "X", "vol": "V"},
+})
+
+
+def _evaporating_closed_form(mu, k, t, x0, v0, withdrawals):
+    """(X(t), V(t)) of EVAPORATING in closed form: between withdrawals X grows as e^{mu t}, V decays as e^{−k t}."""
+    x, v, t_last = x0, v0, 0.0
+    for tw, vw in withdrawals:
+        if tw >= t:
+            break
+        x, v = x * math.exp(mu * (tw - t_last)), v * math.exp(-k * (tw - t_last))
+        x, v, t_last = x * (1.0 - vw / v), v - vw, tw
+    return x * math.exp(mu * (t - t_last)), v * math.exp(-k * (t - t_last))
+
+
+def test_sensitivities_across_withdrawals_match_the_closed_form_when_the_volume_depends_on_a_parameter():
+    mu, k, x0, v0 = 0.3, 0.1, 0.5, 2.0
+    w = ((2.0, 0.5), (5.0, 0.4))
+    t = np.linspace(0.0, 8.0, 17)
+    exp = Experiment(id="e", initial_state={"X": x0, "V": v0}, t_end=8.0, t_out=tuple(t), withdrawals=w)
+    res = simulate(EVAPORATING, np.array([mu, k]), [exp], sensitivities=True, options=TIGHT)
+    assert res.status[0, 0] == STATUS_OK
+    closed = np.array([_evaporating_closed_form(mu, k, ti, x0, v0, w) for ti in t])
+    np.testing.assert_allclose(res.y[0, 0], closed, rtol=1e-9)
+    # ∂/∂k of the closed form by central differences (of the formula, not of the integrator)
+    h = 1e-6
+    up = np.array([_evaporating_closed_form(mu, k + h, ti, x0, v0, w) for ti in t])
+    down = np.array([_evaporating_closed_form(mu, k - h, ti, x0, v0, w) for ti in t])
+    d_k = (up - down) / (2 * h)
+    np.testing.assert_allclose(res.dy[0, 0, :, :, 1], d_k, rtol=1e-6, atol=1e-9)
+    # ∂X/∂k ≠ 0 only through the withdrawals (X' = mu·X does not contain k): the jump term at work
+    assert np.all(d_k[t <= 2.0, 0] == 0.0) and d_k[-1, 0] < -0.05
+
+
 def _scipy_split(theta, exp, t_out):
     """States at ``t_out`` by solve_ivp Radau (rtol 1e-10), restarted at every switch and withdrawal,
     the jump applied by hand: V − v, extensive m·(1 − v/V), the intensive O unchanged."""
