@@ -84,6 +84,7 @@ def validate_experiment(spec_json: Mapping[str, Any], data: Mapping[str, Any], *
         _check_physical(spec, system, data)
         exp = Experiment(
             id=data["id"], role=data["role"], initial_state=dict(data["initial_state"]), t_end=float(data["t_end"]),
+            group=data.get("group"),
             t_out=tuple(sorted(data.get("t_out", ()))), inputs={k: [list(p) for p in v] for k, v in
                                                                 data["inputs"].items()},
             constants=dict(data["constants"]), t0=float(data.get("t0", 0.0)),

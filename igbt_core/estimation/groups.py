@@ -14,14 +14,14 @@ whose parameter names (``mu_max__s1`` …) are the names the estimate shows.
 
 Structural identifiability treats the indicators as known constants: the rank test runs on the
 model of one group (``in_group__g = 1``, the others 0: the base model with ``p`` renamed ``p__g``)
-and each ``p__g`` gets the column of that analysis (:meth:`PerGroup.m_id`); a group without fit
-data identifies nothing (:meth:`PerGroup.observed_m_id`).
+and each ``p__g`` gets the column of that analysis (:meth:`PerGroup.m_id`); ``p__g`` is tightened
+by the elites of group g's data only, and a group without fit data keeps its prior bounds.
 """
 
 from __future__ import annotations
 
 import re
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING, Any
 
@@ -31,6 +31,8 @@ from igbt_core.models.spec import GROUP_PATTERN, SPEC_LIMITS, ModelSpec, Paramet
 if TYPE_CHECKING:  # the integrator (numba) loads only where experiments are simulated
     import numpy as np
 
+    from igbt_core.estimation.screening import Ranking
+    from igbt_core.estimation.tightening import TightenedBox
     from igbt_core.identifiability.assumption import IdentifiabilityAssumption
     from igbt_core.models.symbolic import SymbolicSystem
     from igbt_core.simulate.experiment import Experiment
@@ -192,9 +194,6 @@ class PerGroup:
         flags = {indicator(g): 1.0 if g == e.group else 0.0 for g in self.groups}
         return replace(e, constants=dict(e.constants) | flags)
 
-    def groups_with_data(self, experiments: Iterable[Experiment]) -> set[str]:
-        return {e.group for e in experiments if e.group is not None}
-
     # ------------------------------------------------------------------ identifiability
     def group_system(self, system: SymbolicSystem, group: str) -> SymbolicSystem:
         """The expanded system of one group: its indicator 1, the others 0, the other groups'
@@ -241,19 +240,41 @@ class PerGroup:
                 f"experiments of group g")
         return out, note
 
-    def observed_m_id(self, m_id: np.ndarray, parameter_names: Sequence[str],
-                      fit_experiments: Iterable[Experiment]) -> np.ndarray:
-        """``m_id`` with the columns of ``p__g`` zeroed for every group g without a fit
-        experiment with data: no output's elites can tighten a parameter the data do not see."""
+    def tighten(self, samples: np.ndarray, ranking: Ranking, m_id: np.ndarray, spec: ModelSpec,
+                fit_experiments: Sequence[Experiment], n_best: int) -> TightenedBox:
+        """IG tightening (eq 10) per output *and group*: each (output ℓ, group g) has its elites,
+        ranked by Φ_ℓ over the experiments of group g only (``ranking.phi_exp_out``, in the order
+        of ``fit_experiments``). The pool of ``p__g`` is the union of group g's elites of the
+        outputs that identify it; the pool of a shared parameter the union over every group. A
+        group's parameter is thus tightened by its own data only (the other groups' misfit does
+        not choose its elites), a group without data keeps its prior bounds, and a shared
+        parameter's box holds the elites of every group. ``contributors`` name outputs."""
         import numpy as np
 
-        seen = self.groups_with_data(fit_experiments)
+        from igbt_core.estimation.tightening import ig_tightening, output_elites
+
+        assert ranking.phi_exp_out is not None
         base_of = self.expanded_names()
-        out = np.array(m_id, dtype=np.int8, copy=True)
-        for j, name in enumerate(parameter_names):
-            if name in base_of and name.rsplit(SEPARATOR, 1)[1] not in seen:
-                out[:, j] = 0
-        return out
+        names, outputs = spec.parameter_names, spec.output_names
+        elites, rows, labels = [], [], []
+        for g in self.groups:
+            mine = [k for k, e in enumerate(fit_experiments) if e.group == g]
+            if not mine:
+                continue
+            phi_g = ranking.phi_exp_out[:, mine, :].sum(axis=1)
+            other = [j for j, n in enumerate(names) if n in base_of and n.rsplit(SEPARATOR, 1)[1] != g]
+            for ell, e_ell in enumerate(output_elites(phi_g, n_best, ranking.feasible)):
+                row = np.array(m_id[ell], dtype=np.int8, copy=True)
+                row[other] = 0
+                elites.append(e_ell)
+                rows.append(row)
+                labels.append(f"{outputs[ell]}@{g}")
+        box = ig_tightening(samples, elites, np.array(rows).reshape(len(rows), len(names)),
+                            np.array(spec.lower_bounds), np.array(spec.upper_bounds), output_names=labels,
+                            min_log10_width=0.05)
+        named = tuple(tuple(o for o in outputs if any(str(c).split("@")[0] == o for c in cs))
+                      for cs in box.contributors)
+        return replace(box, contributors=named)
 
 
 def _substitute(text: str, sums: Mapping[str, str]) -> str:

@@ -205,24 +205,25 @@ def update_screening(
             distributed=distributed,
         )
     new_sims = (state.cache.simulations - before) // max(state.cache.n, 1)
-    return state.cache.rank(problem), int(new_sims)
+    return state.cache.rank(problem, by_experiment=bool(config.per_group)), int(new_sims)
 
 
 def tighten_box(state: OnlineState, ranking: Ranking, config: StudyConfig,
                 fit_experiments: Sequence[Experiment] = ()) -> TightenedBox:
     """Stage 2: identifiability-guided tightening (eq 10) around each output's ``n_best`` elites.
-    With per-group parameters, a group without data in ``fit_experiments`` tightens nothing."""
+    With per-group parameters, per output and group (``PerGroup.tighten``: a group's parameters
+    from its own experiments' elites, shared ones from every group's)."""
     spec = config.model
     assert state.cache is not None and state.m_id is not None
-    m_id = state.m_id
-    if config.per_group:
-        m_id = config.per_group.observed_m_id(m_id, spec.parameter_names, fit_experiments)
+    n_best = min(config.n_best, max(int(ranking.feasible.sum()), 1))
+    if config.per_group and ranking.phi_exp_out is not None:
+        return config.per_group.tighten(state.cache.samples, ranking, state.m_id, spec, fit_experiments, n_best)
     return tighten(
         state.cache.samples,
         ranking,
         mode="ig",
-        n_best=min(config.n_best, max(int(ranking.feasible.sum()), 1)),
-        m_id=m_id,
+        n_best=n_best,
+        m_id=state.m_id,
         prior_lower=np.array(spec.lower_bounds),
         prior_upper=np.array(spec.upper_bounds),
         output_names=spec.output_names,

@@ -166,6 +166,18 @@ class Problem:
             phi_out[:, j] = r2[:, mask].sum(axis=1)
         return r2.sum(axis=1), phi_out
 
+    def objectives_by_experiment(self, y: np.ndarray) -> np.ndarray:
+        """Φ_PI,ℓ of each fit experiment (n, n_experiments, ny): the terms of eq 5 summed per
+        experiment (their sum over experiments is :meth:`objectives_from`'s ``phi_out``); NaN
+        where a simulation failed, 0 where an experiment has no data of that output."""
+        r2 = self.residuals_from(y) ** 2
+        ny = len(self.output_names)
+        key = self.e_idx * ny + self.o_idx
+        out = np.zeros((y.shape[0], len(self.fit_experiments) * ny))
+        for k in np.unique(key):
+            out[:, k] = r2[:, key == k].sum(axis=1)
+        return out.reshape(y.shape[0], len(self.fit_experiments), ny)
+
     def objective(self, log10_theta: np.ndarray) -> float:
         """Φ_PI at one point (inf if the simulation fails)."""
         res = self.simulate(10.0 ** np.asarray(log10_theta, dtype=float))

@@ -34,7 +34,8 @@ from igbt_core.simulate.batch import SimOptions, compile_model, simulate
 from igbt_core.simulate.codegen import CompiledModel
 from igbt_core.simulate.experiment import Experiment
 
-__all__ = ["ScreeningCache", "Ranking", "screen", "screen_distributed", "tighten", "experiment_signature"]
+__all__ = ["ScreeningCache", "Ranking", "experiment_signature", "interpolate_on_grid", "screen", "screen_distributed",
+           "tighten"]
 
 
 def experiment_signature(experiment: Experiment) -> str:
@@ -53,6 +54,20 @@ class Ranking:
     phi_out: np.ndarray  # (n, ny) Φ_PI,ℓ, eq 5
     feasible: np.ndarray  # (n,) bool: integrated on every fit experiment with data
     interpolated: bool  # some measurement times were not on a cached grid
+    # (n, n_fit_experiments, ny) Φ_PI,ℓ per fit experiment (inf where infeasible): per-group tightening
+    phi_exp_out: np.ndarray | None = None
+
+
+def interpolate_on_grid(grid: np.ndarray, y: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """Every sample's outputs ``y`` (n, len(grid), ny) linearly interpolated at the times ``t`` (k,)
+    → (n, k, ny), held constant outside the grid: ``np.interp`` per sample and output, in one
+    vectorised step (a loop of n·k·ny ``np.interp`` calls took minutes at 32 experiments)."""
+    if grid.size == 1:
+        return np.repeat(y[:, :1, :], t.size, axis=1)
+    hi = np.clip(np.searchsorted(grid, t, side="right"), 1, grid.size - 1)
+    lo = hi - 1
+    w = np.clip((t - grid[lo]) / (grid[hi] - grid[lo]), 0.0, 1.0)[None, :, None]
+    return y[:, lo, :] + w * (y[:, hi, :] - y[:, lo, :])
 
 
 @dataclass
@@ -136,8 +151,9 @@ class ScreeningCache:
         return True
 
     # ------------------------------------------------------------------ ranking
-    def rank(self, problem: Problem) -> Ranking:
-        """Φ_PI and Φ_PI,ℓ of every sample on ``problem``'s measurements, from cached outputs."""
+    def rank(self, problem: Problem, *, by_experiment: bool = False) -> Ranking:
+        """Φ_PI and Φ_PI,ℓ of every sample on ``problem``'s measurements, from cached outputs
+        (``by_experiment``: also per fit experiment, ``Ranking.phi_exp_out``)."""
         if problem.compiled.key != self.model_key:
             raise ValueError("the cache belongs to another model")
         n = self.n
@@ -155,14 +171,17 @@ class ScreeningCache:
             y[:, e, exact.nonzero()[0], :] = ye[:, idx[exact], :]
             if not exact.all():
                 interpolated = True
-                for k in (~exact).nonzero()[0]:
-                    for j in range(ye.shape[2]):
-                        y[:, e, k, j] = [np.interp(t[k], grid, ye[i, :, j]) for i in range(n)]
+                miss = (~exact).nonzero()[0]
+                y[:, e, miss, :] = interpolate_on_grid(grid, ye, t[miss])
             feasible &= self.status[exp.id] == 0
         phi, phi_out = problem.objectives_from(y)
         phi = np.where(feasible & np.isfinite(phi), phi, np.inf)
         phi_out = np.where(feasible[:, None] & np.isfinite(phi_out), phi_out, np.inf)
-        return Ranking(phi=phi, phi_out=phi_out, feasible=feasible & np.isfinite(phi), interpolated=interpolated)
+        by_exp = problem.objectives_by_experiment(y) if by_experiment else None
+        if by_exp is not None:
+            by_exp = np.where(feasible[:, None, None] & np.isfinite(by_exp), by_exp, np.inf)
+        return Ranking(phi=phi, phi_out=phi_out, feasible=feasible & np.isfinite(phi), interpolated=interpolated,
+                       phi_exp_out=by_exp)
 
     # ------------------------------------------------------------------ persistence
     def to_bytes(self) -> bytes:

@@ -262,6 +262,32 @@ def _scale(args: argparse.Namespace) -> tuple[dict[str, Any], Callable[[dict[str
     return bench_scale(sizes=sizes, updates=args.repeats), _human_scale
 
 
+def _human_groups(d: dict[str, Any]) -> str:
+    g, s = d["grouped"], d["shared"]
+
+    def stages(r: dict[str, Any]) -> str:
+        return ", ".join(f"{k.removesuffix('_s')} {v:.1f} s" for k, v in r["stages"].items())
+
+    mus = "  ".join(f"{n} {m['estimate']:.4g} (true {m['true']:.4g}, 95 % CI {m['ci95'][0]:.4g}–{m['ci95'][1]:.4g})"
+                    for n, m in d["mu_max"].items())
+    return "\n".join([
+        f"one cold screening + fit: {d['experiments']} experiments × {d['points_per_experiment']} points "
+        f"({d['measurements']} measurements), {d['groups']} groups, n_sim {d['n_sim']}, n_ref {d['n_ref']} "
+        f"(median of {d['repeats']}):",
+        f"  mu_max per group  {g['seconds']:7.1f} s  {g['parameters']} parameters  ({stages(g)})",
+        f"  baseline shared   {s['seconds']:7.1f} s  {s['parameters']} parameters  ({stages(s)})",
+        f"  ratio {d['ratio']:.2f} ×",
+        f"  {mus}",
+    ])
+
+
+def _groups(args: argparse.Namespace) -> tuple[dict[str, Any], Callable[[dict[str, Any]], str]]:
+    from igbt_core.benchmarks.groups import bench_groups
+
+    n_sim = 200 if args.samples == 1000 else args.samples  # 1000 is the simulate benchmark's default
+    return bench_groups(n_sim=n_sim, repeats=args.repeats if args.repeats != 3 else 1, seed=args.seed), _human_groups
+
+
 #: benchmark name → runner returning (JSON result, human formatter); the order is the CLI's
 _BENCHMARKS: dict[str, Callable[[argparse.Namespace], tuple[dict[str, Any], Callable[[dict[str, Any]], str]]]] = {
     "simulate": _simulate,
@@ -275,6 +301,7 @@ _BENCHMARKS: dict[str, Callable[[argparse.Namespace], tuple[dict[str, Any], Call
     "cli": _cli,
     "waiting": _waiting,
     "scale": _scale,
+    "groups": _groups,
 }
 
 

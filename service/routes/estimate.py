@@ -98,6 +98,7 @@ def _predict_input(request: Request, study_id: str, experiment_id: str,
                 "constants": exp.constants, "t0": exp.t0, "t_end": t_end, "t_out": exp.t_out,
                 "withdrawals": exp.withdrawals or []}
         models = request.app.state.models
+        data["group"] = exp.group_label  # per-group parameters: predicted with the experiment's own group
         experiment = validate_experiment(spec, data, models=models)
         if body.t_grid is not None and any(t < exp.t0 for t in body.t_grid):
             raise InputValidationError(f"times must be ≥ t0={exp.t0:g}", field="t_grid")

@@ -154,9 +154,40 @@ def test_m_id_treats_the_indicators_as_known_constants():
         source = "mu_maxX" if name.startswith("mu_maxX__") else name
         assert np.array_equal(m[:, j], m_base[:, cols[source]]), name
     assert "group indicators known constants" in text
-    seen = cfg.per_group.observed_m_id(m, cfg.model.parameter_names, _grouped_experiments(["s1", "s3"]))
-    j2 = cfg.model.parameter_names.index("mu_maxX__s2")
-    assert not seen[:, j2].any() and np.array_equal(np.delete(seen, j2, 1), np.delete(m, j2, 1))
+
+
+def test_tightening_per_group_uses_each_groups_own_elites():
+    """μ_max__g is tightened around the elites of group g's data, a shared parameter around the
+    elites of every group, a group without data keeps its prior bounds."""
+    from igbt_core.estimation.sampling import latin_hypercube_log10
+    from igbt_core.estimation.screening import Ranking
+
+    cfg = StudyConfig.from_json({"model": "fedbatch", "per_group": {"mu_maxX": ["s1", "s2", "s3"]}})
+    spec, names = cfg.model, cfg.model.parameter_names
+    lo, hi = np.array(spec.lower_bounds), np.array(spec.upper_bounds)
+    samples = latin_hypercube_log10(60, lo, hi, np.random.default_rng(0))
+    fit = _grouped_experiments(["s1", "s2"])  # s3 has no experiment
+    phi = np.full((60, len(fit), 3), 100.0)
+    best = {"s1": [3, 7, 11], "s2": [20, 21, 40]}
+    for k, e in enumerate(fit):
+        phi[best[e.group], k, :] = 1.0
+    ranking = Ranking(phi=phi.sum(axis=(1, 2)), phi_out=phi.sum(axis=1), feasible=np.ones(60, bool),
+                      interpolated=False, phi_exp_out=phi)
+    box = cfg.per_group.tighten(samples, ranking, np.ones((3, len(names)), np.int8), spec, fit, n_best=3)
+
+    def hull(rows, j):
+        return samples[rows, j].min(), samples[rows, j].max()
+
+    for g in ("s1", "s2"):
+        j = names.index(f"mu_maxX__{g}")
+        want = hull(best[g], j)
+        assert box.lower[j] <= want[0] and box.upper[j] >= want[1]
+        assert np.log10(box.upper[j] / box.lower[j]) <= max(np.log10(want[1] / want[0]), 0.05) + 1e-9
+    j3 = names.index("mu_maxX__s3")
+    assert (box.lower[j3], box.upper[j3]) == (lo[j3], hi[j3]) and not box.tightened[j3]
+    k = names.index("K_SX")
+    assert (box.lower[k], box.upper[k]) == pytest.approx(hull(best["s1"] + best["s2"], k))
+    assert box.contributors[k] == ("c_S", "c_X", "c_P")
 
 
 # ------------------------------------------------------------------------------ the joint fit
@@ -255,3 +286,43 @@ def test_replicate_scatter_against_the_joint_interval():
     assert b.inside_ci == 0 and b.excess > 5  # 0.2 and 0.3 around 0.25 ± 2 %: far more than the noise
     shared = rows[("Y", None)]
     assert shared.experiments == tuple(values) and shared.sd_between == 0.0 and shared.inside_ci == 5
+
+
+# ------------------------------------------------------------------------- many experiments
+def test_off_grid_measurement_times_are_interpolated_like_np_interp():
+    """The screening cache reads measurements between its grid points by linear interpolation of
+    every sample at once; it equals ``np.interp`` per sample and output (held constant outside)."""
+    from igbt_core.estimation.screening import interpolate_on_grid
+
+    rng = np.random.default_rng(0)
+    grid = np.sort(np.r_[0.0, rng.uniform(0, 10, 40), 10.0])
+    y = rng.normal(size=(7, grid.size, 3))
+    y[2, 5, 1] = np.nan  # a failed sample's value stays undetermined nearby
+    t = np.r_[-1.0, grid[3], 0.5 * (grid[10] + grid[11]), rng.uniform(0, 10, 20), 12.0]
+    got = interpolate_on_grid(grid, y, t)
+    want = np.array([[np.interp(t, grid, y[i, :, j]) for j in range(3)] for i in range(7)]).transpose(0, 2, 1)
+    np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-12)
+
+
+def test_reranking_off_grid_measurements_uses_the_cached_trajectories():
+    from igbt_core.estimation.sampling import latin_hypercube_log10
+    from igbt_core.estimation.screening import ScreeningCache
+    from igbt_core.estimation.summary import dense_grid
+
+    cfg = StudyConfig.from_json({"model": "fedbatch", "per_group": {"mu_maxX": ["s1", "s2"]}})
+    raw = _grouped_experiments(["s1", "s2"])
+    exps = cfg.assign_groups(raw)
+    lo, hi = np.array(cfg.model.lower_bounds), np.array(cfg.model.upper_bounds)
+    samples = latin_hypercube_log10(20, lo, hi, np.random.default_rng(2))
+    model = compile_model(cfg.model)
+    cache = ScreeningCache.build(model, [e.with_t_out(dense_grid(e).tolist()) for e in exps], samples,
+                                 constants=dict(cfg.model.constants))
+    meas = [replace(m, t=m.t + 0.013) for m in _synthetic(cfg, raw, np.random.default_rng(5))]  # off the grid
+    prob = Problem(cfg.model, exps, meas, cfg.noise)
+    ranked = cache.rank(prob)
+    assert ranked.interpolated
+    fresh_phi, _ = prob.objectives_from(prob.simulate(samples).y)
+    ok = np.isfinite(fresh_phi) & ranked.feasible
+    assert ok.sum() >= 10
+    # interpolation error only: the ranking agrees with simulating at the measurement times
+    np.testing.assert_allclose(ranked.phi[ok], fresh_phi[ok], rtol=0.02)

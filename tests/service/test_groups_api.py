@@ -64,6 +64,13 @@ def test_the_estimate_shows_the_per_group_parameters(tmp_path) -> None:  # type:
             assert params[name]["value"] == pytest.approx(THETA[name], rel=0.1), params[name]
         assert body["m_id"]["parameters"] == list(StudyConfig.from_json(CONFIG).model.parameter_names)
         assert "group indicators known constants" in body["m_id"]["assumption"]
+        # a prediction uses the experiment's own group: the same protocol, the faster strain grows more
+        c_x = {}
+        for e in exps:
+            pred = client.post(f"/experiments/{e.id}/predict", json={}, headers=h)
+            assert pred.status_code == 200, pred.text
+            c_x[e.group] = sum(pred.json()["trajectories"][e.id]["c_X"])  # the area: earlier growth, larger
+        assert c_x["s2"] > c_x["s1"]
     env.app.state.engine.dispose()
 
 
