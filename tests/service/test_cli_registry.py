@@ -19,7 +19,7 @@ def test_the_registry_is_the_parser_in_help_order() -> None:
     names = [c.name for c in COMMANDS]
     assert names == [
         "identifiability", "bench", "casestudy", "fit", "reproduce", "diagnose",
-        "serve", "worker", "admin", "replay", "demo", "design", "loop", "model", "petab",
+        "serve", "worker", "admin", "replay", "demo", "design", "loop", "model", "petab", "examples",
     ]
     assert _subcommands(build_parser()) == names
 
