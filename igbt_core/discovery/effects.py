@@ -219,7 +219,10 @@ def _lag(spec: ModelSpec, target: str, opts: dict[str, Any]) -> ModelSpec:
         rates=times_factor(spec, target, a),
         derivatives={a: f"(1 - {a})/{p.name}"},
         parameters=[p],
-        states=[State(a, "-", True, f"physiological adaptation state of {target}; a(0) = constant {a0_name}")],
+        # intensive: a fraction per cell, which a sample withdrawal leaves unchanged (set only in a model
+        # with a volume, so the JSON of other models stays as it was)
+        states=[State(a, "-", True, f"physiological adaptation state of {target}; a(0) = constant {a0_name}",
+                      intensive=spec.volume is not None)],
         constants={a0_name: a0},
     )
 

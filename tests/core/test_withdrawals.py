@@ -288,3 +288,16 @@ def test_the_volume_and_intensive_flags_round_trip_and_reach_the_kernels_layout(
     ivol, extensive = withdrawal_layout(compile_model(FEDBATCH))
     assert ivol == 2 and extensive.tolist() == [True, True, False, False]
     assert withdrawal_layout(compile_model(plain))[0] == -1
+
+
+def test_the_lag_effect_adds_an_intensive_state_to_a_model_with_a_volume():
+    from igbt_core.discovery import EFFECTS
+    from igbt_core.models import fedbatch
+
+    with_volume = ModelSpec.from_json(fedbatch().to_json() | {"volume": "V"})
+    lagged = EFFECTS["lag"].apply(with_volume, "r_X")
+    assert lagged.volume == "V"
+    assert {s.name: s.intensive for s in lagged.states} == {"m_S": False, "m_X": False, "m_P": False, "V": False,
+                                                          "a_X": True}
+    plain = EFFECTS["lag"].apply(fedbatch(), "r_X")  # without a volume nothing changes in the model's JSON
+    assert not any(s.intensive for s in plain.states) and "intensive" not in str(plain.to_json())
