@@ -76,6 +76,16 @@ def test_a_malformed_or_missing_file_is_a_dataset_error(tmp_path: Path) -> None:
         hplc.load_samples(bad)
 
 
+def test_without_the_package_the_example_names_it(monkeypatch: pytest.MonkeyPatch) -> None:
+    def missing(name: str) -> None:
+        raise ModuleNotFoundError(name)
+
+    monkeypatch.setattr(hplc.resources, "files", missing)
+    with pytest.raises(DatasetError) as err:
+        hplc.write_example(Path("/nonexistent/never-written"))
+    assert err.value.field == "dtuprosys" and "igbt[realdata]" in err.value.message
+
+
 def test_without_biomass_only_combinations_with_the_initial_biomass_are_identifiable(example: Path) -> None:
     """Structurally: Y_XS and Y_EX are identifiable only when X(0) is known; numerically, scaling
     X(0) by c, Y_XS by c and Y_EX (and the xylose uptake rate q) by 1/c leaves every output unchanged."""
