@@ -119,7 +119,7 @@ def _dataset_problem(args: argparse.Namespace) -> Any:
     meas = [m for m in ds.measurements if m.experiment_id in fit]
     with argument("dataset"):  # per_group: the expanded model and the experiments' group indicators
         exps = config.assign_groups([e for e in ds.experiments if e.role == "fit"])
-        return Problem(config.model, exps, meas, config.noise)
+        return Problem(config.model, exps, meas, config.noise), config
 
 
 def _cmd_fit(args: argparse.Namespace) -> int:
@@ -134,9 +134,9 @@ def _cmd_fit(args: argparse.Namespace) -> int:
     from igbt_core.study import casestudy as cs
 
     if args.dataset is not None:
-        problem, data = _dataset_problem(args), None
+        (problem, config), data = _dataset_problem(args), None
     else:
-        problem, data = _case_problem()
+        (problem, data), config = _case_problem(), None
     overrides: dict[str, Any] = {}
     if args.nsim is not None:
         overrides["n_sim"] = args.nsim
@@ -150,6 +150,8 @@ def _cmd_fit(args: argparse.Namespace) -> int:
         cfg = preset(args.method, **overrides)
     if args.m_id == "table3":
         m_id = cs.case_study().m_id_table3
+    elif config is not None and config.per_group:  # the group indicators are known constants (groups.PerGroup.m_id)
+        m_id = config.computed_m_id()[0]
     else:
         from igbt_core.identifiability import structural_identifiability
 

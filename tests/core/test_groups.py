@@ -326,3 +326,25 @@ def test_reranking_off_grid_measurements_uses_the_cached_trajectories():
     assert ok.sum() >= 10
     # interpolation error only: the ranking agrees with simulating at the measurement times
     np.testing.assert_allclose(ranked.phi[ok], fresh_phi[ok], rtol=0.02)
+
+
+def test_igbt_fit_on_a_grouped_dataset_tightens_each_groups_parameter(tmp_path, capsys):
+    """``igbt fit --dataset`` with ``per_group`` in the study config: the expanded names, and M_id
+    with the group indicators known (each μ_max__g tightened by the outputs that identify μ_max)."""
+    import json
+
+    from igbt_core.study.dataset import save_dataset
+    from service.cli import main
+
+    cfg = StudyConfig.from_json({"model": "fedbatch", "per_group": {"mu_maxX": ["s1", "s2"]}})
+    exps = _grouped_experiments(["s1", "s2"])
+    save_dataset(tmp_path, exps, _synthetic(cfg, exps, np.random.default_rng(8)))
+    (tmp_path / "study.json").write_text(json.dumps({"per_group": {"mu_maxX": ["s1", "s2"]}}))
+    rc = main(["fit", "--dataset", str(tmp_path), "--model", "fedbatch", "--config", str(tmp_path / "study.json"),
+               "--method", "M5", "--nsim", "40", "--nref", "1", "--json"])
+    assert rc == 0
+    out = json.loads(capsys.readouterr().out)
+    assert set(out["parameters"]) == set(cfg.model.parameter_names)
+    box = out["tightened_bounds"]
+    for g in ("s1", "s2"):  # the generic rank test (indicators unknown) would give no output here
+        assert box["contributors"][cfg.model.parameter_names.index(f"mu_maxX__{g}")] == ["c_S", "c_X", "c_P"]
