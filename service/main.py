@@ -22,7 +22,7 @@ from .ingest import GroupCommitter
 from .logs import configure_logging
 from .metrics import Metrics
 from .middleware import BodyLimitMiddleware, RequestLogMiddleware, header_timeout_protocol
-from .routes import design, diagnostics, estimate, experiments, health, measurements, model, study
+from .routes import design, diagnostics, estimate, experiments, health, measurements, model, petab, study
 from .settings import Settings, is_loopback
 from .validation import ModelCache
 from .worker import Worker
@@ -124,7 +124,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         ensure_study(write_sessions, settings.default_study_name, default_config()) if settings.no_auth else None
     )
     install_error_handlers(app)
-    for module in (experiments, measurements, estimate, model, diagnostics, design, study, health):
+    for module in (experiments, measurements, petab, estimate, model, diagnostics, design, study, health):
         app.include_router(module.router)
     app.include_router(__import__(f"{__package__}.dashboard", fromlist=["router"]).router)  # GET / (dashboard)
     app.include_router(__import__(f"{__package__}.api_docs", fromlist=["router"]).router)  # GET /docs

@@ -23,14 +23,14 @@ from igbt_core.errors import IgbtError
 from . import jobs, store
 from .admin import _engine, _insert_study, resolve_config
 from .db import make_sessionmaker, write_session
-from .errors import InputValidationError, PayloadTooLargeError, field_path, from_core_error
+from .errors import AlreadyExistsError, InputValidationError, PayloadTooLargeError, field_path, from_core_error
 from .models import Experiment
 from .settings import Settings
 
 if TYPE_CHECKING:
     from igbt_core.petab.to_study import ImportedStudy
 
-__all__ = ["PetabStudy", "create_study_from_petab", "import_petab"]
+__all__ = ["PetabStudy", "create_study_from_petab", "import_petab", "store_dataset"]
 
 
 @dataclass(frozen=True)
@@ -49,6 +49,13 @@ def import_petab(yaml_path: str | Path, name: str | None = None) -> ImportedStud
     """The mapped problem, or ``InputValidationError`` naming the row or element (``petab.…``)."""
     from igbt_core.petab.to_study import import_study
 
+    try:
+        import libsbml  # noqa: F401
+        import petab.v1  # noqa: F401
+        import sbmlmath  # noqa: F401
+    except ImportError:  # a deployment without the extra
+        raise InputValidationError("this service cannot import PEtab problems (its 'petab' extra is not "
+                                   "installed)", field="petab") from None
     if not Path(yaml_path).is_file():
         raise InputValidationError("no such file", field="petab")
     try:
@@ -90,8 +97,11 @@ def store_dataset(session: Session, settings: Settings, study_id: str, imported:
     mv = store.get_model_version(session, study.id, study.model_version)
     assert mv is not None, "every study has its current model version"
     revision = store.bump_revision(session, study)
+    outputs = set(mv.spec["outputs"])
     for i, exp in enumerate(imported.experiments):
         where = f"petab.experiments[{i}]"
+        if store.get_experiment(session, study.id, exp.id) is not None:
+            raise AlreadyExistsError(f"experiment {exp.id!r} exists in the study", field=f"{where}.id")
         body = _validated(ExperimentCreate, exp.to_json() | {"t_out": []}, where)
         try:
             validate_experiment(mv.spec, body | {"id": exp.id})
@@ -103,7 +113,7 @@ def store_dataset(session: Session, settings: Settings, study_id: str, imported:
         store.add_experiment(session, row, revision)
         limits = measurement_limits(mv.spec, study.config.get("noise"), row.initial_state, row.constants,
                                     content_hash=mv.content_hash)
-        rows = _measurements(imported, exp.id, exp.t0)
+        rows = _measurements(imported, exp.id, exp.t0, outputs)
         if len(rows) > settings.max_measurements_per_request * 100:
             raise PayloadTooLargeError(f"more than {settings.max_measurements_per_request * 100} measurements in one "
                                        "experiment", field=f"{where}.measurements")
@@ -118,11 +128,14 @@ def store_dataset(session: Session, settings: Settings, study_id: str, imported:
     return revision
 
 
-def _measurements(imported: ImportedStudy, exp_id: str, t0: float) -> list[dict[str, Any]]:
+def _measurements(imported: ImportedStudy, exp_id: str, t0: float, outputs: set[str]) -> list[dict[str, Any]]:
     out, seen = [], set()
     for i, m in enumerate(imported.measurements):
         if m.experiment_id != exp_id:
             continue
+        if m.output not in outputs:
+            raise InputValidationError(f"unknown output {m.output!r}; the model has {', '.join(sorted(outputs))}",
+                                       field=f"petab.measurements[{i}].output")
         if m.t < t0:
             raise InputValidationError(f"before the experiment starts (t0={t0:g})", field=f"petab.measurements[{i}].t")
         key = (m.t, m.output, m.value)

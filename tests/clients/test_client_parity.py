@@ -63,6 +63,8 @@ NO_CLIENT_METHOD: dict[Operation, str] = {
     ("GET", "/healthz"): "liveness probe for the orchestrator (no key, no study)",
     ("GET", "/readyz"): "readiness probe for the orchestrator (no key, no study)",
     ("GET", "/metrics"): "Prometheus scrape (text format, not JSON)",
+    ("POST", "/experiments/import/petab"): "a zip upload of a PEtab problem's files (curl, tools); the client "
+                                           "streams datasets with igbt replay",
 }
 # client methods that are helpers built on the operations above (long-poll loops, streaming)
 HELPERS: dict[str, set[Operation]] = {

@@ -101,3 +101,50 @@ def test_create_study_from_petab_stores_its_data_and_refuses_what_does_not_map(t
         assert est["status"] == "ok", est.get("error")
     finally:
         server.stop()
+
+
+def _zip(files: dict[str, bytes]) -> bytes:
+    import io
+    import zipfile
+
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w") as z:
+        for name, data in files.items():
+            z.writestr(name, data)
+    return buf.getvalue()
+
+
+def test_upload_a_petab_zip_into_a_study(tmp_path: Path) -> None:
+    fx = write_problem(tmp_path / "petab", np.random.default_rng(13))
+    files = {p.name: p.read_bytes() for p in (tmp_path / "petab").iterdir()}
+    database_url = f"sqlite:///{tmp_path}/igbt.db"
+    settings = Settings(database_url=database_url)
+    made = create_study_from_petab(settings, "upload", fx.yaml, data=False)
+    write = {"Authorization": f"Bearer {create_key(settings, made.study_id, 'write')}",
+             "Content-Type": "application/octet-stream"}
+    read = {**write, "Authorization": f"Bearer {create_key(settings, made.study_id, 'read')}"}
+    server = Server(service_env(database_url), tmp_path / "server.log").start()
+    try:
+        c = httpx.Client(base_url=server.url, timeout=120.0)
+        url = "/experiments/import/petab"
+        assert c.post(url, content=_zip(files), headers=read).status_code == 403
+        evil_yaml = files["problem.yaml"].replace(b"[model.xml]", b"[../model.xml]")
+        for body, field in (
+            (b"not a zip", "body"),
+            (_zip({**files, "../escape.tsv": b"x"}), "body.../escape.tsv"),
+            (_zip({**files, "sub/model.xml": b"x"}), "body.sub/model.xml"),
+            (_zip({**files, "problem.yaml": evil_yaml}), "petab.problems[0].sbml_files"),
+        ):
+            r = c.post(url, content=body, headers=write)
+            assert r.status_code == 422, r.text
+            assert r.json()["error"]["field"] == field, r.text
+            assert "igbt-petab-" not in r.text and "/tmp" not in r.text
+        assert c.get("/experiments", headers=write).json()["count"] == 0  # nothing stored
+        r = c.post(url, content=_zip(files), headers=write)
+        assert r.status_code == 201, r.text
+        assert sorted(e["id"] for e in r.json()["data"]) == ["c1", "c2"]
+        assert c.get("/experiments/c2/measurements", headers=write).json()["count"] == 24
+        again = c.post(url, content=_zip(files), headers=write)  # the experiments exist now
+        assert again.status_code == 409 and again.json()["error"]["field"] == "petab.experiments[0].id"
+    finally:
+        server.stop()

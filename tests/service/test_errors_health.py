@@ -61,7 +61,8 @@ def test_openapi_has_examples_for_every_route(env: Env) -> None:
     schemas = spec["components"]["schemas"]
 
     def has_example(content: dict) -> bool:
-        media = content.get("application/json") or content.get("text/plain") or {}
+        media = (content.get("application/json") or content.get("text/plain")
+                 or content.get("application/octet-stream") or {})
         if "example" in media or "examples" in media:
             return True
         ref = media.get("schema", {}).get("$ref", "")
