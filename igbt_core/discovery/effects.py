@@ -350,17 +350,15 @@ def _sequential_uptake_start(
 
 
 def _inhibition_by(spec: ModelSpec, target: str, opts: dict[str, Any]) -> ModelSpec:
-    """r → r·K_I/(K_I + c_Z) for a compound Z the model carries (furfural, acetate); neutral K_I at
-    its upper bound. ``options.rate``: the inhibited rate (default the biomass's growth rate)."""
+    """r → r·K_I/(K_I + c_Z) for a compound Z (furfural, acetate, a second substrate: see
+    :func:`_inhibitor`); neutral K_I at its upper bound. ``options.rate``: the inhibited rate
+    (default the biomass's growth rate)."""
     x = choose_biomass(spec, opts)
     r = pick(opts, "rate", [g for g, b in growth_pairs(spec) if b == x], f"growth rate of {x}")
     if r not in kinetic_rates(spec):
         raise SpecError("not a kinetic rate of the model", field="options.rate", token=r)
     _inhibitor(spec, target, x, r)
     cz = concentration(spec, target, r)
-    zsym = parse_raw(spec, cz, "options.rate")
-    if isinstance(zsym, sp.Symbol) and zsym in inhibition_factors(check_rate(spec, r), spec):
-        raise SpecError(f"already inhibited non-competitively by {target}", field=f"rates.{r}", token=r)
     p = _parameter(spec, opts, "inhibition_by", target)
     return with_changes(spec, rates=times_factor(spec, r, f"{p.name}/({p.name} + {cz})"), parameters=[p])
 
