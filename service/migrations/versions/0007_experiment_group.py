@@ -23,5 +23,8 @@ def upgrade() -> None:
 
 
 def downgrade() -> None:
-    with op.batch_alter_table("experiments") as batch:
+    # recreate="never": a plain ALTER TABLE … DROP COLUMN (SQLite >= 3.35). Batch mode's default
+    # copies and drops ``experiments`` on SQLite, and with foreign keys on that drop cascades to
+    # every measurement of the study.
+    with op.batch_alter_table("experiments", recreate="never") as batch:
         batch.drop_column("group_label")
