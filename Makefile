@@ -29,7 +29,7 @@ lint: install
 	$(VENV)/bin/lint-imports --no-cache
 
 test: lint browser
-	$(PY) -m pytest -q
+	$(PY) -m pytest -q -n auto --dist loadfile
 
 # the inner loop: lint, then every test not marked slow (see tests/conftest.py)
 test-fast: lint

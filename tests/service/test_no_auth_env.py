@@ -36,7 +36,7 @@ def _serve(tmp: Path, **env: str) -> Iterator[str]:
                              "--no-worker"], env=_env(**env), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     url = f"http://127.0.0.1:{port}"
     try:
-        deadline = time.monotonic() + 60
+        deadline = time.monotonic() + 120  # a cold numba cache on a loaded machine
         while True:
             assert proc.poll() is None, proc.stderr.read().decode() if proc.stderr else ""
             try:
