@@ -109,6 +109,18 @@ def _cold_in_subprocess(seed: int, backend: str | None = None, precompile: str |
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
+def _order(run: dict[str, Any]) -> list[tuple[str, str, bool]]:
+    return [(c["effect"], c["target"], c["significant"]) for c in run["ranking"]]
+
+
+def _bic_gap(run: dict[str, Any], ref: dict[str, Any]) -> float:
+    """Largest |ΔBIC difference| of one candidate between two rankings (kernels that differ only
+    by rounding, e.g. the previous numba kernels, give slightly different refits)."""
+    a = {(c["effect"], c["target"]): c["delta_bic"] for c in run["ranking"]}
+    b = {(c["effect"], c["target"]): c["delta_bic"] for c in ref["ranking"]}
+    return max((abs(a[k] - b[k]) for k in a.keys() & b.keys()), default=0.0)
+
+
 def bench_improve(
     seed: int = 0, repeats: int = 3, n_baseline: int = 3, cold: bool = True, cold_repeats: int = 1
 ) -> dict[str, Any]:
@@ -133,7 +145,8 @@ def bench_improve(
             "seconds_median": float(np.median([r["seconds"] for r in runs])),
             "seconds": [r["seconds"] for r in runs],
             "cpu_seconds": [r["cpu_seconds"] for r in runs],
-            "same_ranking_as_warm": all(r["ranking"] == warm_runs[0]["ranking"] for r in runs),
+            "same_order_as_warm": all(_order(r) == _order(warm_runs[0]) for r in runs),
+            "max_abs_delta_bic_difference_vs_warm": max(_bic_gap(r, warm_runs[0]) for r in runs),
         }
         for name, runs in cold_runs.items()
         if runs

@@ -1,7 +1,8 @@
 """The candidate compiler process (:func:`igbt_core.discovery.refit.precompile`): one JSON line per
 candidate on stdin (``{"i": index, "spec": ModelSpec JSON}``), its kernels generated and compiled
-into the shared caches (``IGBT_CACHE_DIR``, ``NUMBA_CACHE_DIR``), one JSON line per candidate on
-stdout (``{"i": index, "ok": bool, "seconds": float}``). Ends at the end of its input."""
+into the shared caches (``IGBT_CACHE_DIR``, ``NUMBA_CACHE_DIR``) — or loaded from them when the
+parent compiled that candidate first —, two JSON lines per candidate on stdout (``{"start": index}``,
+then ``{"i": index, "ok": bool, "seconds": float}``). Ends at the end of its input."""
 
 from __future__ import annotations
 
@@ -19,6 +20,7 @@ def main() -> int:
         if not line.strip():
             continue
         msg = json.loads(line)
+        print(json.dumps({"start": msg["i"]}), flush=True)
         t0 = time.perf_counter()
         try:
             compile_model(ModelSpec.from_json(msg["spec"])).sensitivity_kernels()

@@ -97,8 +97,10 @@ class Precompiler:
 
     ``"process"``: a child process (``python -m igbt_core.discovery._precompile_worker``) compiles
     them into the shared on-disk caches while this process refits — on a second core, without
-    this process's GIL — and :meth:`wait` blocks until candidate ``i`` is on disk, so that
-    :func:`~igbt_core.simulate.batch.compile_model` loads it instead of compiling it twice.
+    this process's GIL. :meth:`wait` blocks until candidate ``i`` is on disk when the child has
+    started it, so that :func:`~igbt_core.simulate.batch.compile_model` loads it instead of
+    compiling it twice; when the child is behind, this process compiles ``i`` itself and the
+    child, reaching it later, loads it from the cache (two compilers, one from each side).
     ``"thread"``: the previous scheme, a background thread in this process. ``"off"``: each
     candidate compiles when first simulated. A child that fails to start or dies falls back to
     compiling here.
@@ -112,6 +114,7 @@ class Precompiler:
         self.timeout = timeout
         self.seconds: dict[int, float] = {}  # compile seconds per candidate, from the child
         self._done = [threading.Event() for _ in self.specs]
+        self._started = [threading.Event() for _ in self.specs]
         self._proc: subprocess.Popen[str] | None = None
         self.mode = mode
         if mode == "process" and self.specs:
@@ -146,6 +149,8 @@ class Precompiler:
         try:
             for line in proc.stdout:
                 msg = json.loads(line)
+                if "start" in msg:
+                    self._started[int(msg["start"])].set()
                 if "i" in msg:
                     self.seconds[int(msg["i"])] = float(msg["seconds"])
                     self._done[int(msg["i"])].set()
@@ -153,6 +158,8 @@ class Precompiler:
             pass
         finally:
             for e in self._done:  # the child ended (or died): whatever is left compiles here
+                e.set()
+            for e in self._started:
                 e.set()
 
     def _compile_here(self) -> None:
@@ -165,9 +172,10 @@ class Precompiler:
                 done.set()
 
     def wait(self, index: int) -> None:
-        """Block until candidate ``index`` is compiled ahead (process mode only; the thread mode's
-        kernels are shared in memory and wait on their own lock)."""
-        if self.mode == "process" and 0 <= index < len(self._done):
+        """Process mode: block until candidate ``index`` is compiled if the child has started it
+        (else return at once: it compiles here on first use). The thread mode's kernels are shared
+        in memory and wait on their own lock."""
+        if self.mode == "process" and 0 <= index < len(self._done) and self._started[index].is_set():
             self._done[index].wait(self.timeout)
 
     def close(self) -> None:

@@ -4,6 +4,7 @@ this process then loads them from numba's cache instead of compiling them a seco
 from __future__ import annotations
 
 import sys
+import time
 import uuid
 from pathlib import Path
 
@@ -28,8 +29,8 @@ def test_process_mode_compiles_into_the_caches_this_process_loads(tmp_path: Path
     ahead = precompile(specs, "process")
     try:
         assert ahead.mode == "process"
-        for i in range(len(specs)):
-            ahead.wait(i)
+        for done in ahead._done:
+            assert done.wait(300)
         assert sorted(ahead.seconds) == [0, 1] and all(s > 0 for s in ahead.seconds.values())
         for spec in specs:
             m = compile_model(spec)
@@ -40,6 +41,21 @@ def test_process_mode_compiles_into_the_caches_this_process_loads(tmp_path: Path
             m.rhs(np.array([10.0, 1.0, 0.5, 1.0]), np.array(spec.lower_bounds), np.array([0.0, 500.0]), dx)
             assert np.all(np.isfinite(dx))
         assert len(list((tmp_path / "kernels").glob("*_ir.py"))) == 4  # states + sens of each
+    finally:
+        ahead.close()
+
+
+def test_wait_returns_at_once_for_a_candidate_the_child_has_not_started(tmp_path: Path, monkeypatch) -> None:  # type: ignore[no-untyped-def]
+    monkeypatch.setenv("IGBT_CACHE_DIR", str(tmp_path))
+    specs = _new_specs(3)
+    ahead = Precompiler(specs, "process")
+    try:
+        t0 = time.perf_counter()
+        ahead.wait(2)  # the child is still importing: this process compiles candidate 2 itself
+        assert time.perf_counter() - t0 < 0.5
+        assert not ahead._done[2].is_set()
+        compile_model(specs[2]).sensitivity_kernels()
+        assert ahead._done[2].wait(300)  # the child reaches it later and loads it from the cache
     finally:
         ahead.close()
 
