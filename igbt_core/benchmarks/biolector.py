@@ -52,6 +52,8 @@ __all__ = [
 ]
 
 Z95 = 1.959963984540054
+#: the late feeding phase (h): the log-linear regression from here on as well
+LATE = 12.0
 
 
 # ------------------------------------------------------------------------ the independent check
@@ -89,21 +91,25 @@ def independent(wells: Sequence[bl.Well], offset: float, joint_fit: Fit | None =
     """Per well and per strain (mean, SD): the apparent growth rates and the feed's set rate; with
     ``joint_fit``, also the same transformation and regression applied to the fit's predicted
     scatter (``apparent_mu_model``: the growth rate the fitted Monod model realises over the
-    feeding phase, comparable with the data's, unlike μ_max)."""
+    feeding phase, comparable with the data's, unlike μ_max). ``*_late``: the regression from
+    ``LATE`` h on."""
     predicted = _predict(joint_fit, wells) if joint_fit is not None else {}
     rows: list[dict[str, Any]] = []
     for w in wells:
         row = {"well": w.id, "group": w.group, "feed_mu": feed_rate(w)[1],
-               "apparent_mu_raw": apparent_growth_rate(w), "apparent_mu_offset": apparent_growth_rate(w, offset)}
+               "apparent_mu_raw": apparent_growth_rate(w), "apparent_mu_offset": apparent_growth_rate(w, offset),
+               "apparent_mu_offset_late": apparent_growth_rate(w, offset, t_min=LATE)}
         if w.id in predicted:
-            row["apparent_mu_model"] = apparent_growth_rate(replace(w, scatter=predicted[w.id]), offset)
+            model = replace(w, scatter=predicted[w.id])
+            row["apparent_mu_model"] = apparent_growth_rate(model, offset)
+            row["apparent_mu_model_late"] = apparent_growth_rate(model, offset, t_min=LATE)
         rows.append(row)
-    keys = [k for k in ("feed_mu", "apparent_mu_raw", "apparent_mu_offset", "apparent_mu_model") if k in rows[0]]
+    keys = [k for k in rows[0] if k.startswith(("feed_mu", "apparent_mu"))]
     by_group: dict[str, dict[str, Any]] = {}
     for g in sorted({r["group"] for r in rows}):
         mine = [r for r in rows if r["group"] == g]
         by_group[g] = {k: _mean_sd([r[k] for r in mine]) for k in keys}
-    return {"offset_subtracted": offset, "wells": rows, "groups": by_group}
+    return {"offset_subtracted": offset, "late_from_h": LATE, "wells": rows, "groups": by_group}
 
 
 def _mean_sd(values: Sequence[float]) -> dict[str, float]:
