@@ -284,7 +284,7 @@ def run_diagnose(job: DiagnoseInput) -> dict[str, Any]:
 
     config, parameters, seed = job.config, job.parameters, job.seed
     spec = config.model
-    exps = extend_experiments(spec, list(job.experiments))
+    exps = list(config.assign_groups(extend_experiments(spec, list(job.experiments))))  # per-group indicators
     meas = list(job.measurements)
     values = [parameters.get(n) for n in spec.parameter_names]
     missing = [n for n, v in zip(spec.parameter_names, values, strict=True)

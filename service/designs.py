@@ -180,6 +180,9 @@ def compute_design(job: DesignInput) -> dict[str, Any]:
     from igbt_core.simulate.initial_states import extend_experiments
 
     spec = job.config.model
+    if job.config.per_group:  # a designed experiment would need a group: its indicators would all be 0
+        raise DesignError("experiment design does not support studies with per-group parameters yet",
+                          field="per_group")
     space, constraints, baseline = design_space(spec, job.experiments, job.measurements, job.space)
     space.check(spec)
     constraints.check(spec, space)

@@ -23,11 +23,12 @@ from igbt_core.estimation.config import StudyConfig
 from igbt_core.estimation.groups import group_parameter
 from igbt_core.estimation.online import reidentify
 from igbt_core.estimation.problem import Measurement
+from igbt_core.estimation.screening import interpolate_on_grid
 from igbt_core.simulate.batch import compile_model, simulate
 from igbt_core.simulate.experiment import Experiment
 from igbt_core.study.casestudy import experiments as case_study_experiments
 
-__all__ = ["bench_groups", "grouped_problem"]
+__all__ = ["bench_groups", "bench_interpolation", "grouped_problem"]
 
 SHARED = {"Y_SX": 0.5, "K_SX": 1.0, "K_PX": 50.0, "Y_SP": 1.0, "mu_maxP": 0.02, "k_m": 1.0, "k_i": 50.0}
 
@@ -61,6 +62,36 @@ def grouped_problem(
                 noisy = y * (1 + 0.02 * rng.standard_normal()) + 0.01 * rng.standard_normal()
                 meas.append(Measurement(e.id, t, o, noisy))
     return wells, meas, per_group, truth
+
+
+def _interpolate_loop(grid: np.ndarray, y: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """The baseline: what ``ScreeningCache.rank`` did before, one ``np.interp`` per sample, time, output."""
+    out = np.empty((y.shape[0], t.size, y.shape[2]))
+    for k in range(t.size):
+        for j in range(y.shape[2]):
+            out[:, k, j] = [np.interp(t[k], grid, y[i, :, j]) for i in range(y.shape[0])]
+    return out
+
+
+def bench_interpolation(n: int = 200, points: int = 356, grid_points: int = 300, ny: int = 3,
+                        repeats: int = 3, seed: int = 0) -> dict[str, Any]:
+    """Reading ``points`` off-grid measurement times of one experiment from ``n`` cached samples:
+    the vectorised interpolation against the per-sample loop (median seconds, max difference)."""
+    rng = np.random.default_rng(seed)
+    grid = np.linspace(0.0, 36.0, grid_points)
+    y = rng.normal(size=(n, grid_points, ny))
+    t = np.sort(rng.uniform(0.0, 36.0, points))
+    times: dict[str, list[float]] = {"vectorised": [], "loop": []}
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fast = interpolate_on_grid(grid, y, t)
+        times["vectorised"].append(time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        slow = _interpolate_loop(grid, y, t)
+        times["loop"].append(time.perf_counter() - t0)
+    v, loop = statistics.median(times["vectorised"]), statistics.median(times["loop"])
+    return {"samples": n, "times": points, "outputs": ny, "vectorised_s": v, "loop_s": loop,
+            "speedup": loop / v, "max_abs_difference": float(np.max(np.abs(fast - slow)))}
 
 
 def _fit(config: StudyConfig, wells: list[Experiment], meas: list[Measurement]) -> tuple[float, Any]:

@@ -263,7 +263,7 @@ def _scale(args: argparse.Namespace) -> tuple[dict[str, Any], Callable[[dict[str
 
 
 def _human_groups(d: dict[str, Any]) -> str:
-    g, s = d["grouped"], d["shared"]
+    g, s, i = d["grouped"], d["shared"], d["interpolation"]
 
     def stages(r: dict[str, Any]) -> str:
         return ", ".join(f"{k.removesuffix('_s')} {v:.1f} s" for k, v in r["stages"].items())
@@ -278,14 +278,19 @@ def _human_groups(d: dict[str, Any]) -> str:
         f"  baseline shared   {s['seconds']:7.1f} s  {s['parameters']} parameters  ({stages(s)})",
         f"  ratio {d['ratio']:.2f} ×",
         f"  {mus}",
+        f"off-grid measurement times, one experiment ({i['samples']} samples × {i['times']} times × "
+        f"{i['outputs']} outputs): vectorised {i['vectorised_s'] * 1e3:.1f} ms, per-sample np.interp loop "
+        f"{i['loop_s'] * 1e3:.0f} ms ({i['speedup']:.0f} ×, max difference {i['max_abs_difference']:.1e})",
     ])
 
 
 def _groups(args: argparse.Namespace) -> tuple[dict[str, Any], Callable[[dict[str, Any]], str]]:
-    from igbt_core.benchmarks.groups import bench_groups
+    from igbt_core.benchmarks.groups import bench_groups, bench_interpolation
 
     n_sim = 200 if args.samples == 1000 else args.samples  # 1000 is the simulate benchmark's default
-    return bench_groups(n_sim=n_sim, repeats=args.repeats if args.repeats != 3 else 1, seed=args.seed), _human_groups
+    data = bench_groups(n_sim=n_sim, repeats=args.repeats if args.repeats != 3 else 1, seed=args.seed)
+    data["interpolation"] = bench_interpolation(n=n_sim, seed=args.seed)
+    return data, _human_groups
 
 
 #: benchmark name → runner returning (JSON result, human formatter); the order is the CLI's

@@ -71,6 +71,12 @@ def test_the_estimate_shows_the_per_group_parameters(tmp_path) -> None:  # type:
             assert pred.status_code == 200, pred.text
             c_x[e.group] = sum(pred.json()["trajectories"][e.id]["c_X"])  # the area: earlier growth, larger
         assert c_x["s2"] > c_x["s1"]
+        # a design would need a group for the designed experiment: refused, naming the setting
+        r = client.post("/design", json={"inputs": {"u_S": [0.0, 0.003]}, "pieces": 2, "samples": 4, "budget": 30,
+                                         "seed": 3}, headers=h)
+        assert r.status_code == 202, r.text
+        got = client.get(f"/design/{r.json()['id']}", params={"wait": 60}, headers=h).json()
+        assert got["status"] == "failed" and got["error"]["field"] == "per_group", got
     env.app.state.engine.dispose()
 
 
