@@ -183,7 +183,6 @@ def _check_physical(spec: ModelSpec, system: SymbolicSystem, data: Mapping[str, 
             if not math.isfinite(v) or v < 0 or v > INPUT_MAX:
                 raise ExperimentError(f"an input is a feed: must be within [0, {INPUT_MAX:g}]; got {v:g}",
                                       field=f"inputs.{name}[{i}][2]")
-
     for i, item in enumerate(data.get("withdrawals") or ()):
         if len(item) != 2:
             continue  # the core check names the malformed withdrawal
@@ -214,6 +213,7 @@ def check_past_withdrawals(old: Sequence[Sequence[float]], new: Sequence[Sequenc
     if past(old) != past(new):
         raise ImmutablePastError(f"withdrawals at or before the latest measurement (t={t_lock:g}) cannot change",
                                  field="withdrawals")
+
 
 class MeasurementLimits:
     """What one experiment's measurements may be (module docstring): built once per request by
