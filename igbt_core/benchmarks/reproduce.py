@@ -10,12 +10,16 @@ process so both have the same machine:
   Jacobian at every point, tasks in the order they are planned).
 
 Reported per variant: tasks, wall seconds, CPU seconds (this process and its workers,
-``getrusage``), per-setting mean task seconds and N_eval, and ``extrapolated_grid_wall_seconds``:
-the paper grid at 100 runs per setting on this machine's cores. Model: every one of the 100 runs of
-a setting takes that setting's measured mean task seconds; the 2600 tasks are packed onto
-``cores`` workers longest first (greedy LPT, as ``reproduce`` orders them); the result is that
-schedule's makespan plus the sample run's fixed cost (its wall time minus the makespan of its own
-measured tasks packed the same way: pool start-up, contexts, kernels loading, the tail).
+``getrusage``), per-setting mean task CPU and wall seconds and N_eval, and
+``extrapolated_grid_wall_seconds``: the paper grid at 100 runs per setting on this machine's
+cores. Model: every one of the 100 runs of a setting takes that setting's measured mean task
+**CPU** seconds (``cpu_seconds`` of the records: on a shared machine the wall time of a task
+measures the load, its CPU time the work); the 2600 tasks are packed onto ``cores`` workers
+longest first (greedy LPT, as ``reproduce`` orders them); the result is that schedule's makespan
+plus the sample run's fixed cost per worker (CPU seconds not spent in tasks — process start-up,
+imports, contexts, kernels loading — divided by the workers). That is the wall time on the cores
+when nothing else runs on them. ``extrapolated_grid_wall_seconds_at_measured_load`` does the same
+with the tasks' wall seconds and the measured wall overhead: the grid under the load of the run.
 
 How the two variants' results compare is reported too: per method, the median and worst relative
 difference of Φ over the tasks and the fraction of runs reaching Φ* (gap ≤ 1e-4) in each.
@@ -63,6 +67,10 @@ def _records(out: Path) -> list[dict[str, Any]]:
     return list(read_records(out / "runs.jsonl").values())
 
 
+def _task_cpu(r: Mapping[str, Any]) -> float:
+    return float(r.get("cpu_seconds", r["seconds"]))
+
+
 def _per_setting(records: Sequence[Mapping[str, Any]]) -> list[dict[str, Any]]:
     groups: dict[tuple[str, str], list[Mapping[str, Any]]] = defaultdict(list)
     for r in records:
@@ -73,6 +81,7 @@ def _per_setting(records: Sequence[Mapping[str, Any]]) -> list[dict[str, Any]]:
             "setting": s,
             "tasks": len(rs),
             "mean_task_seconds": mean(r["seconds"] for r in rs),
+            "mean_task_cpu_seconds": mean(_task_cpu(r) for r in rs),
             "mean_n_eval": mean(r.get("n_eval", 0) for r in rs),
         }
         for (m, s), rs in sorted(groups.items())
@@ -87,18 +96,22 @@ def _variant(out: Path, common: Mapping[str, Any], workers: int, cores: int, **o
     wall, cpu = time.perf_counter() - t0, _cpu_seconds() - cpu0
     records = _records(out)
     settings = _per_setting(records)
-    sample_makespan = lpt_makespan([r["seconds"] for r in records], workers)
-    fixed = max(wall - sample_makespan, 0.0)
-    grid = [s["mean_task_seconds"] for s in settings for _ in range(GRID_RUNS)]
+    task_cpu = sum(_task_cpu(r) for r in records)
+    fixed_cpu = max(cpu - task_cpu, 0.0) / workers
+    fixed_wall = max(wall - lpt_makespan([r["seconds"] for r in records], workers), 0.0)
+    grid_cpu = [s["mean_task_cpu_seconds"] for s in settings for _ in range(GRID_RUNS)]
+    grid_wall = [s["mean_task_seconds"] for s in settings for _ in range(GRID_RUNS)]
     return {
         "tasks": len(records),
         "wall_seconds": wall,
         "cpu_seconds": cpu,
         "task_seconds_sum": sum(r["seconds"] for r in records),
+        "task_cpu_seconds_sum": task_cpu,
         "n_eval_sum": sum(int(r.get("n_eval", 0)) for r in records),
-        "fixed_seconds": fixed,
-        "extrapolated_grid_wall_seconds": lpt_makespan(grid, cores) + fixed,
-        "extrapolated_grid_cpu_seconds": sum(grid),
+        "fixed_seconds_per_worker": fixed_cpu,
+        "extrapolated_grid_wall_seconds": lpt_makespan(grid_cpu, cores) + fixed_cpu,
+        "extrapolated_grid_cpu_seconds": sum(grid_cpu),
+        "extrapolated_grid_wall_seconds_at_measured_load": lpt_makespan(grid_wall, workers) + fixed_wall,
         "per_setting": settings,
         "_records": records,
     }

@@ -13,6 +13,7 @@ from __future__ import annotations
 import gzip
 import json
 import math
+import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, replace
 from functools import lru_cache
@@ -70,7 +71,7 @@ HEADLINE: dict[str, dict[str, int]] = {
 }
 MATCHED_BUDGETS = (50, 100, 150, 300, 600, 1200, 2400)
 HISTORY_GRID: tuple[int, ...] = tuple(int(v) for v in np.unique(np.round(np.geomspace(10, 20000, 34))))
-TIMING_FIELDS = ("seconds",)
+TIMING_FIELDS = ("seconds", "cpu_seconds")
 
 
 # --------------------------------------------------------------------------- tasks
@@ -299,10 +300,12 @@ def run_task(ctx: WorkerContext, task: Task) -> dict[str, Any]:
     """Run one task and return its JSON-able record (eqs 21–26, see :mod:`igbt_core.study.reproduce`)."""
     base: dict[str, Any] = {"method": task.method, "setting": task.setting, "group": task.group, "seed": task.seed}
     rng = np.random.default_rng(task.seed)
+    cpu0 = time.process_time()
     try:
         res = identify(ctx.problem, task.config, rng, m_id=ctx.m_id, seed=task.seed)
     except Exception as err:  # a failed run is a result, not a crash of the whole study
-        return {**base, "error": f"{type(err).__name__}: {err}", "seconds": 0.0}
+        return {**base, "error": f"{type(err).__name__}: {err}", "seconds": 0.0, "cpu_seconds": 0.0}
+    cpu = time.process_time() - cpu0
     theta = res.theta
     table, total = ctx.predictor.nrmse(theta)
     eps = relative_parameter_error(theta, ctx.theta_ref)
@@ -334,6 +337,7 @@ def run_task(ctx: WorkerContext, task: Task) -> dict[str, Any]:
         else [bool(lo <= t <= hi) for lo, t, hi in zip(box.lower, ctx.theta_ref, box.upper, strict=True)],
         "history": _history_on_grid(res.history),
         "seconds": float(res.seconds),
+        "cpu_seconds": float(cpu),  # this process's CPU time for identify (one numba thread per task)
     }
 
 

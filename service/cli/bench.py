@@ -94,7 +94,8 @@ def _scaling(args: argparse.Namespace) -> tuple[dict[str, Any], Callable[[dict[s
 def _human_reproduce(d: dict[str, Any]) -> str:
     def row(name: str, v: dict[str, Any]) -> str:
         return (f"  {name:<9} {v['tasks']} tasks  wall {v['wall_seconds']:7.1f} s  CPU {v['cpu_seconds']:7.1f} s"
-                f"  N_eval {v['n_eval_sum']}  → 100-run grid ≈ {v['extrapolated_grid_wall_seconds'] / 60:5.1f} min")
+                f"  N_eval {v['n_eval_sum']}  → 100-run grid on idle cores"
+                f" ≈ {v['extrapolated_grid_wall_seconds'] / 60:5.1f} min")
 
     lines = [f"igbt reproduce sample: {d['runs']} runs of every grid setting on {d['workers']} workers"
              f" ({d['cores']} cores):", row("current", d["current"])]
