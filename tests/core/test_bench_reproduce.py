@@ -32,3 +32,14 @@ def test_a_one_run_sample_of_m1_reports_the_contract_and_its_baseline() -> None:
     same = d["same_results"]["M1"]
     assert same["tasks"] == 3 and abs(same["objective_relative_difference_max"]) < 1e-6
     assert same["success_current"] == same["success_baseline"] == 1.0
+
+
+@pytest.mark.parametrize(("argv", "field"), [(["--runs", "0"], "runs"), (["--runs", "101"], "runs"),
+                                             (["--workers", "0"], "workers")])
+def test_the_cli_refuses_absurd_sizes_naming_the_option(argv: list[str], field: str,
+                                                        capsys: pytest.CaptureFixture[str]) -> None:
+    from service.cli import main
+
+    assert main(["bench", "reproduce", *argv, "--json"]) == 2
+    err = json.loads(capsys.readouterr().out)["error"]
+    assert err["field"] == field and "between" in err["message"]
