@@ -7,9 +7,9 @@ ranking is the best of a seeded 10-start LHS multi-start over the prior box (not
   already compiled (median of ``repeats``).
 * ``cold``: the same in a fresh process with an empty kernel cache (``IGBT_CACHE_DIR``), so every
   model variant's kernels are generated and compiled (the generic integrator stays cached); along
-  the current compile path (IR kernels, compiled ahead in a child process) and, as baselines in the
-  same run, the previous ones (:data:`COLD_PATHS`: IR kernels in a background thread; numba kernels
-  in a background thread, the code before issue 15).
+  the current compile path (IR kernels, compiled ahead in a background thread), the IR kernels
+  compiled ahead in a child process instead, and, as the baseline in the same run, the previous
+  path (numba kernels in a background thread, the code before issue 15): :data:`COLD_PATHS`.
 * ``compile``: :func:`~igbt_core.benchmarks.compile.bench_compile` — one new variant's kernels
   ready, current against previous kernels.
 * baseline: what ranking costs without warm starts: the number of candidates × one cold refit of
@@ -85,8 +85,8 @@ def rank_once(seed: int) -> dict[str, Any]:
 #: cold rankings measured: the current path, and the previous ones as baselines in the same run —
 #: name → (kernel backend, how candidates compile ahead: refit.PRECOMPILE_MODES)
 COLD_PATHS = {
-    "current": ("ir", "process"),
-    "ir_thread": ("ir", "thread"),
+    "current": ("ir", "thread"),
+    "ir_process": ("ir", "process"),
     "previous": ("numba", "thread"),
 }
 

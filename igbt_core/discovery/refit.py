@@ -3,7 +3,7 @@
 Every refit runs local refinements (bounds: the prior) from the given warm starts and
 ``budget.n_starts`` LHS starts in a box around the estimate; the best run is the fit. The
 ranking refits single samples, which run faster on one numba thread (:func:`serial_numba`), and
-compiles the candidates' kernels ahead in a child process (:func:`precompile`).
+compiles the candidates' kernels ahead in a background thread or a child process (:func:`precompile`).
 """
 
 from __future__ import annotations
@@ -88,7 +88,8 @@ def serial_numba() -> Iterator[None]:
         numba.set_num_threads(old)
 
 
-#: how :func:`precompile` compiles ahead (``IGBT_PRECOMPILE`` overrides the default "process")
+#: how :func:`precompile` compiles ahead (``IGBT_PRECOMPILE`` overrides the default "thread": on the
+#: shared 2-core machine the child process did not pay, docs/benchmarks.md)
 PRECOMPILE_MODES = ("process", "thread", "off")
 
 
@@ -101,13 +102,13 @@ class Precompiler:
     started it, so that :func:`~igbt_core.simulate.batch.compile_model` loads it instead of
     compiling it twice; when the child is behind, this process compiles ``i`` itself and the
     child, reaching it later, loads it from the cache (two compilers, one from each side).
-    ``"thread"``: the previous scheme, a background thread in this process. ``"off"``: each
+    ``"thread"`` (the default): a background thread in this process. ``"off"``: each
     candidate compiles when first simulated. A child that fails to start or dies falls back to
     compiling here.
     """
 
     def __init__(self, specs: Sequence[ModelSpec], mode: str | None = None, timeout: float = 300.0) -> None:
-        mode = mode or os.environ.get("IGBT_PRECOMPILE", "process")
+        mode = mode or os.environ.get("IGBT_PRECOMPILE", "thread")
         if mode not in PRECOMPILE_MODES:
             raise ValueError(f"precompile mode must be one of {', '.join(PRECOMPILE_MODES)}, not {mode!r}")
         self.specs = list(specs)
