@@ -250,7 +250,8 @@ def measurement_rows(well: Well, noise: ReplicateNoise, *, with_do: bool = False
 
 def write_example(out: Path, *, wells: Sequence[str] | None = None, with_do: bool = False,
                   feed_every: int = FEED_EVERY) -> ExampleFiles:
-    """Write experiments.json, measurements.csv, model.json and study.json into ``out``;
+    """Write experiments.json, measurements.csv, model.json, study.json and noise.json (the study's
+    noise model alone, for ``--noise``) into ``out``;
     ``wells`` keeps only those well ids (a smaller example, e.g. for tests)."""
     everything = load_wells()
     chosen = [w for w in everything if wells is None or w.id in set(wells)]
@@ -263,6 +264,8 @@ def write_example(out: Path, *, wells: Sequence[str] | None = None, with_do: boo
         "experiments.json": json.dumps([experiment_body(w, feed_every=feed_every) for w in chosen], indent=1),
         "model.json": json.dumps(model_json(), indent=1),
         "study.json": json.dumps(study_json(noise, groups), indent=1),
+        # the same noise model alone, for the commands that take ``--noise`` (igbt design)
+        "noise.json": json.dumps(noise.noise(), indent=1),
     }
     for name, text in files.items():
         (out / name).write_text(text + "\n")
@@ -275,6 +278,6 @@ def write_example(out: Path, *, wells: Sequence[str] | None = None, with_do: boo
     summary = (f"{len(chosen)} BioLector wells of pseudobatch ({len(groups)} strains as groups), {n_meas} "
                f"light-scatter readings, {sum(len(w.withdrawals) for w in chosen)} withdrawals; noise "
                f"σ = {noise.a:g}·|y| + {noise.b:g} from the replicate scatter; μ_max per strain")
-    paths = tuple(out / n for n in ("experiments.json", "measurements.csv", "model.json", "study.json"))
+    paths = tuple(out / n for n in ("experiments.json", "measurements.csv", "model.json", "study.json", "noise.json"))
     return ExampleFiles(out=out, files=paths, summary=summary,
                         counts={"experiments": len(chosen), "measurements": n_meas, "groups": len(groups)})

@@ -56,7 +56,8 @@ def test_feed_series_keeps_the_accumulated_feed_at_its_points_and_withdrawals(we
 
 def test_write_example_files(tmp_path, wells):
     written = bl.write_example(tmp_path / "ex")
-    assert [p.name for p in written.files] == ["experiments.json", "measurements.csv", "model.json", "study.json"]
+    assert [p.name for p in written.files] == ["experiments.json", "measurements.csv", "model.json", "study.json",
+                                               "noise.json"]
     assert written.counts == {"experiments": 32, "measurements": 11_400, "groups": 4}
     bodies = json.loads((tmp_path / "ex" / "experiments.json").read_text())
     assert [b["group"] for b in bodies].count("s3") == 8
@@ -67,6 +68,7 @@ def test_write_example_files(tmp_path, wells):
     study = json.loads((tmp_path / "ex" / "study.json").read_text())
     assert study["per_group"] == {"mu_max": ["s1", "s2", "s3", "s4"]}
     assert set(study["noise"]["a"]) == {"scatter"}
+    assert json.loads((tmp_path / "ex" / "noise.json").read_text()) == study["noise"]
 
 
 def test_replicate_noise_is_larger_than_the_within_well_noise(wells):
@@ -247,3 +249,21 @@ def test_igbt_diagnose_on_the_example_directory(tmp_path, capsys):
     report = json.loads(capsys.readouterr().out)
     assert report["candidates"], report
     assert "runs test" in report["summary"]
+
+
+@pytest.mark.slow
+def test_igbt_design_on_the_example_directory(tmp_path, capsys):
+    """igbt design runs on one well's directory with the example's noise.json: a D-optimal feed and
+    sampling design better than repeating the well."""
+    from service.cli import main
+
+    out = tmp_path / "one"
+    bl.write_example(out, wells=["C01"])
+    rc = main(["design", str(out), "--model", str(out / "model.json"), "--noise", str(out / "noise.json"),
+               "--nsim", "40", "--nref", "1", "--budget", "30", "--samples", "12", "--pieces", "4",
+               "--input", "F=0:0.05", "--json"])
+    assert rc == 0
+    result = json.loads(capsys.readouterr().out)
+    assert result["objective"] == "precision" and result["model"] == "biolector_monod"
+    assert result["criterion_value"] > result["baseline_value"] and result["gain"] > 1
+    assert "scatter" in result["text"]
