@@ -122,3 +122,18 @@ def test_a_bad_per_group_setting_is_refused_naming_the_field(tmp_path, per_group
     with pytest.raises(InputValidationError) as info:
         create_study(settings, "bad", {"model": "fedbatch", "per_group": per_group})
     assert info.value.field == field, info.value
+
+
+@pytest.mark.slow
+def test_the_diagnosis_runs_each_experiment_with_its_own_group() -> None:
+    """The diagnosis job of a per-group study: its baseline Φ at the true values is the data's
+    (noise-free here: ≈ 0), not that of a model whose μ_max is 0 in every experiment."""
+    from igbt_core.estimation.problem import Measurement
+    from service.compute import DiagnoseInput, run_diagnose
+
+    cfg = StudyConfig.from_json(CONFIG | {"n_sim": 20, "n_ref": 1})
+    exps = _grouped()
+    meas = tuple(Measurement(e, float(m["t"]), str(m["output"]), float(m["value"]))
+                 for e, rows in _measurements(exps).items() for m in rows)
+    report = run_diagnose(DiagnoseInput(cfg, tuple(exps), meas, dict(THETA), (1, 1)))
+    assert report["baseline"]["objective"] < 1e-3, report["baseline"]
