@@ -12,7 +12,8 @@ from service.settings import is_loopback
 
 def test_exported_names_are_pinned() -> None:
     assert sorted(service.__all__) == [
-        "ServiceError", "Settings", "Worker", "create_app", "create_key", "create_study", "run_server", "run_worker",
+        "ServiceError", "Settings", "Worker", "create_app", "create_key", "create_study", "create_study_from_petab",
+        "run_server", "run_worker",
     ]
     for name in service.__all__:
         assert getattr(service, name) is not None
