@@ -11,10 +11,9 @@ from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import replace
 
 import sympy as sp
-from sympy.printing.str import StrPrinter
 
 from igbt_core.errors import ExpressionError, SpecError
-from igbt_core.models.expr import parse_expression
+from igbt_core.models.expr import ModelTextPrinter, parse_expression
 from igbt_core.models.spec import ModelSpec, Parameter, State
 
 __all__ = [
@@ -28,17 +27,8 @@ __all__ = [
 ]
 
 
-class _SafePrinter(StrPrinter):
+class _SafePrinter(ModelTextPrinter):
     """``str`` printing restricted to the parser's whitelist (abs/min/max/exp(1) spelled out)."""
-
-    def _print_Abs(self, expr: sp.Expr) -> str:
-        return f"abs({self._print(expr.args[0])})"
-
-    def _print_Min(self, expr: sp.Expr) -> str:
-        return "min(" + ", ".join(self._print(a) for a in expr.args) + ")"
-
-    def _print_Max(self, expr: sp.Expr) -> str:
-        return "max(" + ", ".join(self._print(a) for a in expr.args) + ")"
 
     def _print_Exp1(self, expr: sp.Expr) -> str:
         return "exp(1)"

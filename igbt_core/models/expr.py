@@ -24,12 +24,13 @@ from collections.abc import Callable, Mapping
 from fractions import Fraction
 
 import sympy as sp
+from sympy.printing.str import StrPrinter
 
 from igbt_core.errors import ExpressionError
 
 __all__ = [
-    "ALLOWED_FUNCTIONS", "LIMITS", "ExpressionError", "language_name_fault", "parse_expression", "rational_bits",
-    "tree_size",
+    "ALLOWED_FUNCTIONS", "LIMITS", "ExpressionError", "ModelTextPrinter", "language_name_fault", "parse_expression",
+    "rational_bits", "tree_size",
 ]
 
 #: Size limits for one expression string: characters, syntax nodes, nesting depth, a numeric
@@ -39,6 +40,21 @@ __all__ = [
 LIMITS = {"max_chars": 2000, "max_nodes": 500, "max_depth": 40, "max_abs_exponent": 16, "max_log10": 300,
           "max_rational_bits": 2048, "max_tree_size": 20000}
 _MAX_COMBINED = LIMITS["max_abs_exponent"] ** 2  # the exponent of nested powers once sympy combines them
+
+
+class ModelTextPrinter(StrPrinter):
+    """sympy → infix text with the language's ``abs``, ``min`` and ``max`` (sympy's own printer
+    writes ``Abs``, ``Min``, ``Max``). The model editor and the PEtab import and export print
+    through it, each adding what its target syntax needs."""
+
+    def _print_Abs(self, expr: sp.Expr) -> str:
+        return f"abs({self._print(expr.args[0])})"
+
+    def _print_Min(self, expr: sp.Expr) -> str:
+        return "min(" + ", ".join(self._print(a) for a in expr.args) + ")"
+
+    def _print_Max(self, expr: sp.Expr) -> str:
+        return "max(" + ", ".join(self._print(a) for a in expr.args) + ")"
 
 
 def _min(*args: sp.Expr) -> sp.Expr:

@@ -43,12 +43,11 @@ from typing import Any
 
 import numpy as np
 import sympy as sp
-from sympy.printing.str import StrPrinter
 
 from igbt_core.errors import IgbtError
 from igbt_core.estimation.noise import NoiseModel
 from igbt_core.estimation.problem import Measurement
-from igbt_core.models.expr import parse_expression
+from igbt_core.models.expr import ModelTextPrinter, parse_expression
 from igbt_core.models.spec import ModelSpec
 from igbt_core.simulate.experiment import Experiment, initial_state_vector
 
@@ -104,7 +103,7 @@ def rate_id(spec: ModelSpec, rate: str) -> str:
 
 
 # ------------------------------------------------------------------------------------------ formulas
-class _Printer(StrPrinter):
+class _Printer(ModelTextPrinter):
     """sympy → the infix syntax shared by libsbml's ``parseL3Formula`` and PEtab's grammar."""
 
     def _print_Pow(self, expr: sp.Pow, rational: bool = False) -> str:
@@ -125,15 +124,6 @@ class _Printer(StrPrinter):
 
     def _print_log(self, expr: sp.log) -> str:
         return f"ln({self._print(expr.args[0])})"
-
-    def _print_Abs(self, expr: sp.Abs) -> str:
-        return f"abs({self._print(expr.args[0])})"
-
-    def _print_Min(self, expr: sp.Min) -> str:
-        return "min(" + ", ".join(self._print(a) for a in expr.args) + ")"
-
-    def _print_Max(self, expr: sp.Max) -> str:
-        return "max(" + ", ".join(self._print(a) for a in expr.args) + ")"
 
 
 _SUPPORTED = (sp.Symbol, sp.Number, sp.Add, sp.Mul, sp.Pow, sp.exp, sp.log, sp.tanh, sp.Abs, sp.Min, sp.Max,

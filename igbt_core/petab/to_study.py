@@ -31,12 +31,12 @@ from pathlib import Path
 from typing import Any
 
 import sympy as sp
-from sympy.printing.str import StrPrinter
 
 from igbt_core.errors import IgbtError
 from igbt_core.estimation.config import StudyConfig
 from igbt_core.estimation.noise import NoiseModel
 from igbt_core.estimation.problem import Measurement
+from igbt_core.models.expr import ModelTextPrinter
 from igbt_core.models.spec import ModelSpec, Parameter, State, name_fault
 from igbt_core.petab.problem import PetabTables
 from igbt_core.petab.sbml import TIME, PetabImportError
@@ -67,7 +67,7 @@ class ImportedStudy:
         return {"noise": self.config.noise.to_dict(), **METHOD_DEFAULTS}
 
 
-class _Printer(StrPrinter):
+class _Printer(ModelTextPrinter):
     """sympy → igbt's expression language (``+ - * / **``, exp, log, sqrt, tanh, abs, min, max)."""
 
     def __init__(self, names: dict[str, str]) -> None:
@@ -85,15 +85,6 @@ class _Printer(StrPrinter):
 
     def _print_Pi(self, expr: Any) -> str:
         return repr(math.pi)
-
-    def _print_Abs(self, expr: sp.Abs) -> str:
-        return f"abs({self._print(expr.args[0])})"
-
-    def _print_Min(self, expr: sp.Min) -> str:
-        return "min(" + ", ".join(self._print(a) for a in expr.args) + ")"
-
-    def _print_Max(self, expr: sp.Max) -> str:
-        return "max(" + ", ".join(self._print(a) for a in expr.args) + ")"
 
     def _print_Function(self, expr: Any) -> str:
         raise PetabImportError(f"uses {type(expr).__name__}, which igbt's model format does not have", field="model")
