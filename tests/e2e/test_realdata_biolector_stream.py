@@ -13,15 +13,13 @@ import time
 from pathlib import Path
 from typing import Any
 
-import igbt_client
 import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "service"))
-from service_helpers import real_compute_settings, uvicorn_in_thread  # noqa: E402
+from service_helpers import served_study_client  # noqa: E402
 
 from igbt_core.realdata import biolector  # noqa: E402
 from igbt_core.study.dataset import load_dataset  # noqa: E402
-from service import create_app, create_key, create_study  # noqa: E402
 
 pytest.importorskip("pseudobatch", reason="the 'realdata' extra (pip install 'igbt[realdata]')")
 
@@ -37,35 +35,27 @@ def test_stream_one_well_reading_by_reading(tmp_path: Path) -> None:
     started = time.monotonic()
     out, config = _study(tmp_path, ["C01"])
     ds = load_dataset(out)
-    settings = real_compute_settings(f"sqlite:///{tmp_path}/igbt.db")
-    study = create_study(settings, "biolector-C01", config)
-    key = create_key(settings, study, "write")
-    app = create_app(settings)
-    try:
-        with uvicorn_in_thread(app, log_config=None, lifespan="on") as port, \
-                igbt_client.Client(f"http://127.0.0.1:{port}", key, timeout=90.0) as client:
-            (body,) = json.loads((out / "experiments.json").read_text())
-            client.experiments.create(body)
-            revision = 0
-            for m in sorted(ds.measurements, key=lambda m: m.t):
-                revision = client.measurements.add(
-                    "C01", [{"t": m.t, "output": m.output, "value": m.value}], idempotency_key=f"C01-{m.t!r}",
-                ).revision
-            assert revision >= 356  # (creating the experiment is a revision too)
-            streamed = time.monotonic() - started
-            est = client.estimate.wait(revision, timeout=600)
-            assert est.status == "ok" and est.revision == revision, est.error
-            assert est.n_measurements == 356
-            assert set(est.parameters) == {"mu_max__s1", "K_S", "Y_XS", "gain", "offset"}
-            # the well's fit: the light scatter within a few % of its range, the calibration
-            # and the strain's growth rate in the range of the 32-well fit (docs/real-data.md)
-            assert est.nrmse_total is not None and est.nrmse_total < 0.1
-            mu = est.parameters["mu_max__s1"].value
-            assert mu is not None and 0.098 < mu < 0.3
-            print(f"streamed 356 readings in {streamed:.1f} s; estimate after {time.monotonic() - started:.1f} s: "
-                  + ", ".join(f"{k} {p.value:.4g}" for k, p in est.parameters.items() if p.value is not None))
-    finally:
-        app.state.engine.dispose()
+    with served_study_client(tmp_path, "biolector-C01", config) as client:
+        (body,) = json.loads((out / "experiments.json").read_text())
+        client.experiments.create(body)
+        revision = 0
+        for m in sorted(ds.measurements, key=lambda m: m.t):
+            revision = client.measurements.add(
+                "C01", [{"t": m.t, "output": m.output, "value": m.value}], idempotency_key=f"C01-{m.t!r}",
+            ).revision
+        assert revision >= 356  # (creating the experiment is a revision too)
+        streamed = time.monotonic() - started
+        est = client.estimate.wait(revision, timeout=600)
+        assert est.status == "ok" and est.revision == revision, est.error
+        assert est.n_measurements == 356
+        assert set(est.parameters) == {"mu_max__s1", "K_S", "Y_XS", "gain", "offset"}
+        # the well's fit: the light scatter within a few % of its range, the calibration
+        # and the strain's growth rate in the range of the 32-well fit (docs/real-data.md)
+        assert est.nrmse_total is not None and est.nrmse_total < 0.1
+        mu = est.parameters["mu_max__s1"].value
+        assert mu is not None and 0.098 < mu < 0.3
+        print(f"streamed 356 readings in {streamed:.1f} s; estimate after {time.monotonic() - started:.1f} s: "
+              + ", ".join(f"{k} {p.value:.4g}" for k, p in est.parameters.items() if p.value is not None))
 
 
 def test_32_wells_then_single_readings_update_the_estimate(tmp_path: Path) -> None:
@@ -75,41 +65,33 @@ def test_32_wells_then_single_readings_update_the_estimate(tmp_path: Path) -> No
     figure with a baseline is ``update_times`` in igbt_core/benchmarks/biolector.py."""
     out, config = _study(tmp_path, None)
     ds = load_dataset(out)
-    settings = real_compute_settings(f"sqlite:///{tmp_path}/igbt.db")
-    study = create_study(settings, "biolector-32", config)
-    key = create_key(settings, study, "write")
-    app = create_app(settings)
     last = {e.id: max(m.t for m in ds.measurements if m.experiment_id == e.id) for e in ds.experiments}
-    try:
-        with uvicorn_in_thread(app, log_config=None, lifespan="on") as port, \
-                igbt_client.Client(f"http://127.0.0.1:{port}", key, timeout=120.0) as client:
-            for body in json.loads((out / "experiments.json").read_text()):
-                client.experiments.create(body)
-            revision = 0
-            for e in ds.experiments:
-                ms = [{"t": m.t, "output": m.output, "value": m.value} for m in ds.measurements
-                      if m.experiment_id == e.id and m.t < last[e.id]]
-                revision = client.measurements.add(e.id, ms, idempotency_key=f"{e.id}-bulk").revision
+    with served_study_client(tmp_path, "biolector-32", config, timeout=120.0) as client:
+        for body in json.loads((out / "experiments.json").read_text()):
+            client.experiments.create(body)
+        revision = 0
+        for e in ds.experiments:
+            ms = [{"t": m.t, "output": m.output, "value": m.value} for m in ds.measurements
+                  if m.experiment_id == e.id and m.t < last[e.id]]
+            revision = client.measurements.add(e.id, ms, idempotency_key=f"{e.id}-bulk").revision
+        t0 = time.monotonic()
+        est = client.estimate.wait(revision, timeout=1200)
+        cold = time.monotonic() - t0
+        assert est.status == "ok", est.error
+        assert est.n_measurements == 11_400 - 32
+        updates: list[float] = []
+        compute: list[float] = []
+        for e in ds.experiments[:5]:
+            m = next(m for m in ds.measurements if m.experiment_id == e.id and m.t == last[e.id])
             t0 = time.monotonic()
-            est = client.estimate.wait(revision, timeout=1200)
-            cold = time.monotonic() - t0
-            assert est.status == "ok", est.error
-            assert est.n_measurements == 11_400 - 32
-            updates: list[float] = []
-            compute: list[float] = []
-            for e in ds.experiments[:5]:
-                m = next(m for m in ds.measurements if m.experiment_id == e.id and m.t == last[e.id])
-                t0 = time.monotonic()
-                revision = client.measurements.add(e.id, [{"t": m.t, "output": m.output, "value": m.value}],
-                                                   idempotency_key=f"{e.id}-last").revision
-                est = client.estimate.wait(revision, timeout=600)
-                updates.append(time.monotonic() - t0)
-                assert est.status == "ok" and est.revision == revision, est.error
-                compute.append(float(est.timings.get("total_s", float("nan"))))
-            median, median_compute = statistics.median(updates), statistics.median(compute)
-            print(f"32 wells: cold estimate {cold:.1f} s (after the bulk posts); POST → estimate of that revision "
-                  f"{[round(u, 2) for u in updates]} s, median {median:.2f} s (compute {median_compute:.2f} s);"
-                  " target (docs/benchmarks.md): median ≤ 1 s")
-            assert est.n_measurements == 11_400 - 27
-    finally:
-        app.state.engine.dispose()
+            revision = client.measurements.add(e.id, [{"t": m.t, "output": m.output, "value": m.value}],
+                                               idempotency_key=f"{e.id}-last").revision
+            est = client.estimate.wait(revision, timeout=600)
+            updates.append(time.monotonic() - t0)
+            assert est.status == "ok" and est.revision == revision, est.error
+            compute.append(float(est.timings.get("total_s", float("nan"))))
+        median, median_compute = statistics.median(updates), statistics.median(compute)
+        print(f"32 wells: cold estimate {cold:.1f} s (after the bulk posts); POST → estimate of that revision "
+              f"{[round(u, 2) for u in updates]} s, median {median:.2f} s (compute {median_compute:.2f} s);"
+              " target (docs/benchmarks.md): median ≤ 1 s")
+        assert est.n_measurements == 11_400 - 27

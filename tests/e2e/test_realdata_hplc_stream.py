@@ -11,15 +11,13 @@ import time
 from itertools import groupby
 from pathlib import Path
 
-import igbt_client
 import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "service"))
-from service_helpers import real_compute_settings, uvicorn_in_thread  # noqa: E402
+from service_helpers import served_study_client  # noqa: E402
 
 from igbt_core.realdata import hplc  # noqa: E402
 from igbt_core.study.dataset import load_dataset  # noqa: E402
-from service import create_app, create_key, create_study  # noqa: E402
 
 
 def test_stream_the_hplc_run_and_diagnose_sequential_uptake(tmp_path: Path) -> None:
@@ -29,13 +27,8 @@ def test_stream_the_hplc_run_and_diagnose_sequential_uptake(tmp_path: Path) -> N
     hplc.write_example(out)
     ds = load_dataset(out)
     config = {**json.loads((out / "study.json").read_text()), "model": json.loads((out / "model.json").read_text())}
-    settings = real_compute_settings(f"sqlite:///{tmp_path}/igbt.db")
-    study = create_study(settings, "hplc", config)
-    key = create_key(settings, study, "write")
-    app = create_app(settings)
     try:
-        with uvicorn_in_thread(app, log_config=None, lifespan="on") as port, \
-                igbt_client.Client(f"http://127.0.0.1:{port}", key, timeout=90.0) as client:
+        with served_study_client(tmp_path, "hplc", config) as client:
             (body,) = json.loads((out / "experiments.json").read_text())
             client.experiments.create(body)
             revision, posts = 0, 0
@@ -76,7 +69,6 @@ def test_stream_the_hplc_run_and_diagnose_sequential_uptake(tmp_path: Path) -> N
             assert e2.objective < 0.5 * e1.objective
             assert e2.nrmse_total is not None and e1.nrmse_total is not None and e2.nrmse_total < e1.nrmse_total
     finally:
-        app.state.engine.dispose()
         print("stages (s since start):", stages)
     if time.monotonic() - started > 600:
         pytest.fail(f"the HPLC stream took {time.monotonic() - started:.0f} s (stages {stages})")

@@ -109,6 +109,24 @@ def real_compute_settings(database_url: str) -> Settings:
                          job_stale_seconds=120.0, job_heartbeat_seconds=1.0)
 
 
+@contextlib.contextmanager
+def served_study_client(tmp_path: Path, name: str, config: Any, *, timeout: float = 90.0) -> Iterator[Any]:
+    """A study ``name`` with ``config`` on SQLite in ``tmp_path``, served by a real uvicorn on loopback
+    (in-process worker, the estimator in its compute child), and an ``igbt_client.Client`` with a
+    write key of it."""
+    import igbt_client
+
+    settings = real_compute_settings(f"sqlite:///{tmp_path}/igbt.db")
+    key = create_key(settings, create_study(settings, name, config), "write")
+    app = create_app(settings)
+    try:
+        with uvicorn_in_thread(app, log_config=None, lifespan="on") as port, \
+                igbt_client.Client(f"http://127.0.0.1:{port}", key, timeout=timeout) as client:
+            yield client
+    finally:
+        app.state.engine.dispose()
+
+
 def experiment_body(exp: Any) -> dict[str, Any]:
     """``POST /experiments`` body of a core ``Experiment`` (its output grid is the service's own)."""
     d = exp.to_json()
